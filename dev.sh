@@ -1,0 +1,25 @@
+#!/usr/bin/env bash
+# The two commands of the README:
+#   ./dev.sh demo [--out DIR]   the main job, end to end
+#   ./dev.sh test               the whole test suite
+set -euo pipefail
+cd "$(dirname "$0")"
+cmd=${1:-help}
+shift || true
+case "$cmd" in
+  demo)
+    scripts/provision-ort.sh
+    cargo build --release --locked -p lidar2map-cli
+    exec target/release/lidar2map demo "$@"
+    ;;
+  test)
+    scripts/provision-ort.sh
+    cargo fmt --all -- --check
+    cargo build --release --locked --workspace --all-targets
+    cargo test --release --locked --workspace "$@"
+    ;;
+  *)
+    echo "usage: ./dev.sh demo [--out DIR] | ./dev.sh test" >&2
+    exit 2
+    ;;
+esac

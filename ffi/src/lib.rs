@@ -1,0 +1,1 @@
+//! The C ABI of lidar2map (`include/lidar2map.h`).

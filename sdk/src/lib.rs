@@ -1,0 +1,16 @@
+//! # lidar2map
+//!
+//! LiDAR-only semantic road maps on vehicles, after LiDAR2Map (CVPR 2023).
+//!
+//! The data flows one way:
+//! points ([`points`], [`sweeps`]) → pillars ([`pillars`], on a [`grid::GridSpec`]) →
+//! local map ([`engine`], [`local_map`]) → global map ([`global_map`]).
+
+pub mod error;
+pub mod grid;
+pub mod model_meta;
+pub mod points;
+pub mod pose;
+
+pub use error::{Error, ErrorCode, Result};
+pub use grid::GridSpec;
