@@ -7,6 +7,7 @@
 //! local map ([`engine`], [`local_map`]) → global map ([`global_map`]).
 
 pub mod error;
+pub mod global_map;
 pub mod grid;
 pub mod model_meta;
 pub mod points;

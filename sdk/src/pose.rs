@@ -74,6 +74,26 @@ impl Pose {
         [p.x, p.y, p.z]
     }
 
+    /// The row-major 4 x 4 homogeneous matrix of this transform (the inverse of
+    /// [`Pose::from_matrix_row_major`]).
+    pub fn to_matrix_row_major(&self) -> [[f64; 4]; 4] {
+        let m = self.0.to_homogeneous();
+        let mut out = [[0.0; 4]; 4];
+        for (r, row) in out.iter_mut().enumerate() {
+            for (c, v) in row.iter_mut().enumerate() {
+                *v = m[(r, c)];
+            }
+        }
+        out
+    }
+
+    /// The translation (metres) and the unit quaternion as (w, x, y, z), the inverse of
+    /// [`Pose::from_translation_quaternion`].
+    pub fn to_translation_quaternion(&self) -> ([f64; 3], [f64; 4]) {
+        let q = self.0.rotation.quaternion();
+        (self.translation_m(), [q.w, q.i, q.j, q.k])
+    }
+
     /// The translation, metres.
     pub fn translation_m(&self) -> [f64; 3] {
         let t = self.0.translation.vector;
@@ -136,6 +156,20 @@ mod tests {
         assert!((x - 10.0).abs() < 1e-12 && (y + 1.0).abs() < 1e-12);
         let (u, v) = bev.world_to_ego(x, y);
         assert!((u - 1.0).abs() < 1e-12 && v.abs() < 1e-12);
+    }
+
+    #[test]
+    fn matrix_and_quaternion_round_trip() {
+        let a = Pose::from_translation_quaternion([1.0, -2.0, 0.5], [0.9, 0.1, -0.2, 0.3]).unwrap();
+        let b = Pose::from_matrix_row_major(&a.to_matrix_row_major()).unwrap();
+        let (t, q) = b.to_translation_quaternion();
+        let c = Pose::from_translation_quaternion(t, q).unwrap();
+        let p = [3.0, 4.0, -1.0];
+        for other in [b, c] {
+            let (u, v) = (a.transform_point(p), other.transform_point(p));
+            assert!((0..3).all(|i| (u[i] - v[i]).abs() < 1e-12), "{u:?} vs {v:?}");
+        }
+        assert_eq!(a.to_matrix_row_major()[3], [0.0, 0.0, 0.0, 1.0]);
     }
 
     #[test]

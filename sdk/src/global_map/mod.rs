@@ -1,0 +1,248 @@
+//! Global maps: local maps warped into the world frame with the ego pose and fused over time
+//! by per-cell, per-class Bayesian log-odds filtering, in square tiles.
+//!
+//! Frames: local maps are in the ego frame ([`GridSpec`] layout); the map is in the world
+//! frame (the log's global / city frame), metres, cut into cells of
+//! [`GlobalMapConfig::resolution_m`] and tiles of [`GlobalMapConfig::tile_cells`] cells keyed by
+//! integer [`TileKey`]s. The warp uses the planar part of `world_from_ego` ([`Pose::to_bev`]):
+//! x, y and yaw; roll, pitch and height are dropped, as the local map is a map of the ground.
+//!
+//! Update, per observed cell and class: `l = clamp(l + logit(p) - l_prior, min, max)` with
+//! OctoMap-style bounds, plus an observation count. Cells outside a local map's footprint do
+//! not change; an unobserved cell holds its prior.
+//!
+//! ```no_run
+//! # use lidar2map::global_map::{GlobalMap, GlobalMapConfig, LocalMapView};
+//! # use lidar2map::{GridSpec, pose::Pose};
+//! # fn main() -> lidar2map::Result<()> {
+//! let grid = GridSpec::MAP_SETTING;
+//! let probabilities = vec![0.25f32; 4 * grid.cells()]; // from the engine, [4, 200, 400]
+//! let mut map = GlobalMap::new(GlobalMapConfig::map_setting())?;
+//! let world_from_ego = Pose::from_translation_quaternion([411.3, 1180.9, 0.0], [0.3, 0.0, 0.0, 0.95])?;
+//! map.integrate(LocalMapView::new(&grid, 4, &probabilities)?, &world_from_ego)?;
+//! map.save(std::path::Path::new("out/map"))?;
+//! # Ok(()) }
+//! ```
+
+mod config;
+mod fusion;
+mod lru;
+mod query;
+#[cfg(feature = "render")]
+mod render;
+mod store;
+mod tile;
+mod warp;
+
+#[cfg(test)]
+mod test_support;
+
+use std::collections::{HashMap, HashSet};
+
+use rayon::prelude::*;
+
+pub use config::{GlobalMapConfig, Storage, MAX_TILE_CELLS};
+pub use fusion::{logit, sigmoid, PROBABILITY_EPS};
+pub use lru::TileBudget;
+pub use query::{CellEstimate, Raster, WorldRect, MAX_RASTER_CELLS, UNOBSERVED_LABEL};
+#[cfg(feature = "render")]
+pub use render::RenderInfo;
+pub use store::{LoadOptions, LoadedMap, SaveReport, TileProblem, MANIFEST_FILE, MAP_FORMAT, MAP_FORMAT_VERSION};
+pub use tile::TileKey;
+pub use warp::LocalMapView;
+
+use crate::error::{Error, Result};
+use crate::pose::Pose;
+use fusion::Update;
+use lru::{Place, Tiles};
+use tile::{Tile, TileShape};
+use warp::{SampleScratch, TilePlan, WarpPlan};
+
+/// What one [`GlobalMap::integrate`] changed.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct IntegrateStats {
+    /// Tiles with at least one observed cell.
+    pub tiles: usize,
+    /// World cells updated.
+    pub cells: usize,
+}
+
+/// A tiled world-frame semantic map fused from local maps.
+#[derive(Debug)]
+pub struct GlobalMap {
+    config: GlobalMapConfig,
+    update: Update,
+    tiles: Tiles,
+    trajectory: Vec<Pose>,
+    generation: u64,
+}
+
+impl GlobalMap {
+    /// An empty map (every cell at its prior), all tiles in memory.
+    pub fn new(config: GlobalMapConfig) -> Result<Self> {
+        config.validate()?;
+        let prior_log_odds = config.prior_log_odds();
+        let shape = TileShape { tile_cells: config.tile_cells, classes: config.classes(), storage: config.storage };
+        Ok(GlobalMap {
+            update: Update {
+                prior_log_odds: prior_log_odds.clone(),
+                min: config.log_odds_min,
+                max: config.log_odds_max,
+            },
+            tiles: Tiles::new(shape, prior_log_odds),
+            config,
+            trajectory: Vec::new(),
+            generation: 0,
+        })
+    }
+
+    /// Bounds the tiles held in memory; least recently used tiles beyond the budget go to
+    /// `budget.spill_dir` (or are dropped when unchanged since the last save or load, being
+    /// in the map directory already). `None` lifts the bound.
+    pub fn set_tile_budget(&mut self, budget: Option<TileBudget>) -> Result<()> {
+        self.tiles.set_budget(budget)
+    }
+
+    /// The settings.
+    pub fn config(&self) -> &GlobalMapConfig {
+        &self.config
+    }
+
+    /// The `world_from_ego` pose of every integrated local map, in order.
+    pub fn trajectory(&self) -> &[Pose] {
+        &self.trajectory
+    }
+
+    /// Number of tiles (resident or not).
+    pub fn tile_count(&self) -> usize {
+        self.tiles.entries.len()
+    }
+
+    /// Number of tiles in memory.
+    pub fn resident_tile_count(&self) -> usize {
+        self.tiles.resident_count()
+    }
+
+    /// Memory held by resident tiles, bytes (log-odds and counts).
+    pub fn resident_bytes(&self) -> usize {
+        self.tiles.resident_count() * self.tiles.shape.memory_bytes()
+    }
+
+    /// The keys of all tiles, sorted.
+    pub fn tile_keys(&self) -> Vec<TileKey> {
+        let mut keys: Vec<TileKey> = self.tiles.entries.keys().copied().collect();
+        keys.sort();
+        keys
+    }
+
+    /// The number of the last save or load (0 for a map never saved).
+    pub fn generation(&self) -> u64 {
+        self.generation
+    }
+
+    /// Warps `local` (ego frame) into the world with `world_from_ego` and fuses it into the
+    /// tiles it covers, in parallel over tiles; records the pose in the trajectory.
+    ///
+    /// # Shapes
+    /// `local.probabilities`: `[classes, rows, cols]` on `local.grid`, with `classes` equal to
+    /// the map's.
+    pub fn integrate(&mut self, local: LocalMapView<'_>, world_from_ego: &Pose) -> Result<IntegrateStats> {
+        local.validate()?;
+        if local.classes != self.config.classes() {
+            return Err(Error::InvalidArgument(format!(
+                "local map: classes: expected {} (the global map's), found {}",
+                self.config.classes(),
+                local.classes
+            )));
+        }
+        let bev = world_from_ego.to_bev();
+        if ![bev.x_m, bev.y_m, bev.yaw_rad].iter().all(|v| v.is_finite()) {
+            return Err(Error::InvalidArgument(format!("world_from_ego: not finite: {bev:?}")));
+        }
+        let plan = WarpPlan::new(local.grid, &bev, self.config.resolution_m, self.config.tile_cells)?;
+        let stats = IntegrateStats { tiles: plan.tiles.len(), cells: plan.cells() };
+        let chunk = self.tiles.max_resident().min(plan.tiles.len()).max(1);
+        for tile_plans in plan.tiles.chunks(chunk) {
+            self.fuse_chunk(&plan, tile_plans, &local)?;
+        }
+        self.trajectory.push(*world_from_ego);
+        Ok(stats)
+    }
+
+    fn fuse_chunk(&mut self, plan: &WarpPlan, tile_plans: &[TilePlan], local: &LocalMapView<'_>) -> Result<()> {
+        let keys: Vec<TileKey> = tile_plans.iter().map(|t| t.key).collect();
+        self.tiles.ensure_resident(&keys)?;
+        let by_key: HashMap<TileKey, &TilePlan> = tile_plans.iter().map(|t| (t.key, t)).collect();
+        let mut work: Vec<(&TilePlan, &mut Tile)> = self
+            .tiles
+            .entries
+            .iter_mut()
+            .filter_map(|(k, e)| match (&mut e.place, by_key.get(k)) {
+                (Place::Resident(t), Some(p)) => Some((*p, t.as_mut())),
+                _ => None,
+            })
+            .collect();
+        if work.len() != tile_plans.len() {
+            return Err(Error::Internal(format!("{} of {} tiles resident", work.len(), tile_plans.len())));
+        }
+        let n = self.config.tile_cells;
+        let classes = self.config.classes();
+        let update = &self.update;
+        let fuse_tile = |(tile_plan, tile): &mut (&TilePlan, &mut Tile)| {
+            let mut scratch = SampleScratch::default();
+            let mut measured = vec![0.0f32; classes * n];
+            let mut row_buf = vec![0.0f32; n];
+            for span in &tile_plan.spans {
+                let len = span.len as usize;
+                let out = &mut measured[..classes * len];
+                plan.sample_span(span, local.probabilities, classes, &mut scratch, out);
+                fusion::logits_in_place(out);
+                update.fuse_span(tile, span.row as usize * n + span.start as usize, len, out, &mut row_buf);
+            }
+        };
+        if work.len() == 1 {
+            work.iter_mut().for_each(fuse_tile);
+        } else {
+            work.par_iter_mut().for_each(fuse_tile);
+        }
+        for key in keys {
+            self.tiles.touch_dirty(key);
+        }
+        self.tiles.evict_over_budget(&HashSet::new())
+    }
+
+    /// The world cell index holding a world point, or an error for non-finite or far points.
+    fn cell_index(&self, x_in_world_m: f64, y_in_world_m: f64) -> Result<(i64, i64)> {
+        let res = self.config.resolution_m;
+        let limit = i32::MAX as f64 * self.config.tile_cells as f64;
+        let (gx, gy) = ((x_in_world_m / res).floor(), (y_in_world_m / res).floor());
+        if !(gx.abs() < limit && gy.abs() < limit) {
+            return Err(Error::InvalidArgument(format!(
+                "world point ({x_in_world_m}, {y_in_world_m}) m is not finite or outside the map's index range"
+            )));
+        }
+        Ok((gx as i64, gy as i64))
+    }
+
+    /// Splits a world cell index into its tile and the flat cell index inside it.
+    fn tile_and_cell(&self, gx: i64, gy: i64) -> (TileKey, usize) {
+        let n = self.config.tile_cells as i64;
+        let key = TileKey { tx: gx.div_euclid(n) as i32, ty: gy.div_euclid(n) as i32 };
+        (key, (gy.rem_euclid(n) * n + gx.rem_euclid(n)) as usize)
+    }
+
+    /// The tile as resident or read from disk; `None` when the map has none.
+    fn read_tile(&self, key: TileKey) -> Result<Option<std::borrow::Cow<'_, Tile>>> {
+        self.tiles.read(key)
+    }
+
+    /// Number of classes.
+    pub fn classes(&self) -> usize {
+        self.config.classes()
+    }
+
+    #[cfg(test)]
+    pub(crate) fn tile_for_tests(&self, key: TileKey) -> Option<Tile> {
+        self.read_tile(key).ok().flatten().map(|t| t.into_owned())
+    }
+}
