@@ -12,10 +12,21 @@ use super::tile::{LogOdds, Tile};
 /// 0, 1 and NaN give finite log-odds (NaN counts as 0).
 pub const PROBABILITY_EPS: f32 = 1e-6;
 
+/// `a * b + c`, fused when `fma` (only pass `true` in code compiled with the `fma` target
+/// feature; elsewhere `mul_add` is a slow library call).
+#[inline(always)]
+pub(crate) fn madd(fma: bool, a: f32, b: f32, c: f32) -> f32 {
+    if fma {
+        a.mul_add(b, c)
+    } else {
+        a * b + c
+    }
+}
+
 /// `ln(x)` for positive normal f32, accurate to about 1e-7 absolute; branch-free, so loops
 /// over slices vectorise.
 #[inline(always)]
-fn fast_ln(x: f32) -> f32 {
+fn fast_ln(x: f32, fma: bool) -> f32 {
     let bits = x.to_bits();
     let exponent = ((bits >> 23) & 0xff) as i32 - 127;
     let mantissa = f32::from_bits((bits & 0x007f_ffff) | 0x3f80_0000); // [1, 2)
@@ -23,33 +34,37 @@ fn fast_ln(x: f32) -> f32 {
     let big = mantissa > std::f32::consts::SQRT_2;
     let m = if big { mantissa * 0.5 } else { mantissa };
     let e = if big { exponent + 1 } else { exponent } as f32;
-    // ln(m) = 2 atanh(z), z = (m - 1) / (m + 1), |z| < 0.172: the odd series to z^9.
+    // ln(m) = 2 atanh(z), z = (m - 1) / (m + 1), |z| < 0.172: the odd series to z^7
+    // (the first term left out, 2 z^9 / 9, is below 3e-8).
     let z = (m - 1.0) / (m + 1.0);
     let z2 = z * z;
-    let series = 2.0 + z2 * (2.0 / 3.0 + z2 * (2.0 / 5.0 + z2 * (2.0 / 7.0 + z2 * (2.0 / 9.0))));
-    e * std::f32::consts::LN_2 + z * series
+    let s = madd(fma, z2, 2.0 / 7.0, 2.0 / 5.0);
+    let s = madd(fma, z2, s, 2.0 / 3.0);
+    let s = madd(fma, z2, s, 2.0);
+    madd(fma, e, std::f32::consts::LN_2, z * s)
 }
 
-/// `logit(p) = ln(p / (1 - p))`, with `p` clamped to `[PROBABILITY_EPS, 1 - PROBABILITY_EPS]`.
+/// [`logit`], with fused multiply-adds when `fma`.
 #[inline(always)]
+pub(crate) fn logit_with(p: f32, fma: bool) -> f32 {
+    // Comparisons, not `max` / `min`: they compile to single min / max instructions, and a
+    // NaN fails the first one and becomes PROBABILITY_EPS.
+    let p = if p > PROBABILITY_EPS { p } else { PROBABILITY_EPS };
+    let p = if p < 1.0 - PROBABILITY_EPS { p } else { 1.0 - PROBABILITY_EPS };
+    fast_ln(p / (1.0 - p), fma)
+}
+
+/// `logit(p) = ln(p / (1 - p))`, with `p` clamped to `[PROBABILITY_EPS, 1 - PROBABILITY_EPS]`
+/// (absolute error below 1e-6).
+#[inline]
 pub fn logit(p: f32) -> f32 {
-    // `max` / `min` return the other operand for NaN.
-    let p = p.max(PROBABILITY_EPS).min(1.0 - PROBABILITY_EPS);
-    fast_ln(p / (1.0 - p))
+    logit_with(p, false)
 }
 
 /// The logistic function, the inverse of [`logit`].
 #[inline]
 pub fn sigmoid(l: f32) -> f32 {
     1.0 / (1.0 + (-l).exp())
-}
-
-/// Replaces probabilities by their logits, in place.
-#[inline]
-pub(crate) fn logits_in_place(values: &mut [f32]) {
-    for v in values.iter_mut() {
-        *v = logit(*v);
-    }
 }
 
 /// The constants of one map's update.
@@ -61,46 +76,59 @@ pub(crate) struct Update {
     pub(crate) max: f32,
 }
 
-#[inline]
-fn update_f32(l: &mut [f32], measured_logit: &[f32], prior: f32, min: f32, max: f32) {
-    for (l, &m) in l.iter_mut().zip(measured_logit) {
-        *l = (*l + (m - prior)).clamp(min, max);
-    }
-}
-
 impl Update {
     /// Fuses one span of cells of a tile: flat cells `start .. start + len` (within one tile
-    /// row), with `measured_logits[class * len + k]` the logit of the observation of cell
-    /// `start + k`. `scratch` holds at least `len` values (used for f16 storage).
+    /// row), with `measured[k * classes + class]` the observed probability of cell
+    /// `start + k`, replaced by its logit. `scratch` holds at least `len * classes` values
+    /// (used for f16 storage). `classes` equals the prior's length; passing it as a constant
+    /// lets the inlined loops specialise.
+    ///
+    /// # Shapes
+    /// `measured`: `[len, classes]`.
+    #[inline(always)]
     pub(crate) fn fuse_span(
         &self,
+        classes: usize,
+        fma: bool,
         tile: &mut Tile,
-        start: usize,
-        len: usize,
-        measured_logits: &[f32],
+        (start, len): (usize, usize),
+        measured: &mut [f32],
         scratch: &mut [f32],
     ) {
-        let n = tile.counts.len();
+        let values = len * classes;
+        let (Some(measured), Some(prior)) = (measured.get_mut(..values), self.prior_log_odds.get(..classes)) else {
+            return;
+        };
+        for m in measured.iter_mut() {
+            *m = logit_with(*m, fma);
+        }
         if let Some(counts) = tile.counts.get_mut(start..start + len) {
             for c in counts {
                 *c = c.saturating_add(1);
             }
         }
-        for (class, &prior) in self.prior_log_odds.iter().enumerate() {
-            let Some(measured) = measured_logits.get(class * len..(class + 1) * len) else { return };
-            let range = class * n + start..class * n + start + len;
-            match &mut tile.log_odds {
-                LogOdds::F32(v) => {
-                    if let Some(l) = v.get_mut(range) {
-                        update_f32(l, measured, prior, self.min, self.max);
-                    }
+        let (min, max) = (self.min, self.max);
+        let update = |l: &mut [f32]| {
+            for (lc, mc) in l.chunks_exact_mut(classes).zip(measured.chunks_exact(classes)) {
+                for ((l, &m), &p) in lc.iter_mut().zip(mc).zip(prior) {
+                    let v = *l + (m - p);
+                    let v = if v < min { min } else { v };
+                    *l = if v > max { max } else { v };
                 }
-                LogOdds::F16(v) => {
-                    if let (Some(l16), Some(buf)) = (v.get_mut(range), scratch.get_mut(..len)) {
-                        l16.convert_to_f32_slice(buf);
-                        update_f32(buf, measured, prior, self.min, self.max);
-                        l16.convert_from_f32_slice(buf);
-                    }
+            }
+        };
+        let range = start * classes..start * classes + values;
+        match &mut tile.log_odds {
+            LogOdds::F32(v) => {
+                if let Some(l) = v.get_mut(range) {
+                    update(l);
+                }
+            }
+            LogOdds::F16(v) => {
+                if let (Some(l16), Some(buf)) = (v.get_mut(range), scratch.get_mut(..values)) {
+                    l16.convert_to_f32_slice(buf);
+                    update(buf);
+                    l16.convert_from_f32_slice(buf);
                 }
             }
         }
@@ -123,5 +151,10 @@ mod tests {
         assert!(worst < 1e-6, "worst logit error {worst}");
         assert!(logit(f32::NAN).is_finite() && logit(0.0) < -13.0 && logit(1.0) > 13.0);
         assert!((sigmoid(logit(0.3)) - 0.3).abs() < 1e-6);
+        // The fused variant agrees (mul_add is exact or better, whatever the CPU).
+        for i in 1..1000 {
+            let p = i as f32 / 1000.0;
+            assert!((logit_with(p, true) - logit(p)).abs() < 1e-6, "p = {p}");
+        }
     }
 }

@@ -26,6 +26,7 @@
 
 mod config;
 mod fusion;
+mod kernel;
 mod lru;
 mod query;
 #[cfg(feature = "render")]
@@ -56,7 +57,7 @@ use crate::pose::Pose;
 use fusion::Update;
 use lru::{Place, Tiles};
 use tile::{Tile, TileShape};
-use warp::{SampleScratch, TilePlan, WarpPlan};
+use warp::{TilePlan, WarpPlan};
 
 /// What one [`GlobalMap::integrate`] changed.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -75,6 +76,8 @@ pub struct GlobalMap {
     tiles: Tiles,
     trajectory: Vec<Pose>,
     generation: u64,
+    /// The current local map as `[cells, classes]` (reused between integrations).
+    interleaved: Vec<f32>,
 }
 
 impl GlobalMap {
@@ -93,6 +96,7 @@ impl GlobalMap {
             config,
             trajectory: Vec::new(),
             generation: 0,
+            interleaved: Vec::new(),
         })
     }
 
@@ -162,14 +166,15 @@ impl GlobalMap {
         let plan = WarpPlan::new(local.grid, &bev, self.config.resolution_m, self.config.tile_cells)?;
         let stats = IntegrateStats { tiles: plan.tiles.len(), cells: plan.cells() };
         let chunk = self.tiles.max_resident().min(plan.tiles.len()).max(1);
+        kernel::interleave_classes(local.probabilities, local.classes, &mut self.interleaved);
         for tile_plans in plan.tiles.chunks(chunk) {
-            self.fuse_chunk(&plan, tile_plans, &local)?;
+            self.fuse_chunk(&plan, tile_plans)?;
         }
         self.trajectory.push(*world_from_ego);
         Ok(stats)
     }
 
-    fn fuse_chunk(&mut self, plan: &WarpPlan, tile_plans: &[TilePlan], local: &LocalMapView<'_>) -> Result<()> {
+    fn fuse_chunk(&mut self, plan: &WarpPlan, tile_plans: &[TilePlan]) -> Result<()> {
         let keys: Vec<TileKey> = tile_plans.iter().map(|t| t.key).collect();
         self.tiles.ensure_resident(&keys)?;
         let by_key: HashMap<TileKey, &TilePlan> = tile_plans.iter().map(|t| (t.key, t)).collect();
@@ -186,19 +191,9 @@ impl GlobalMap {
             return Err(Error::Internal(format!("{} of {} tiles resident", work.len(), tile_plans.len())));
         }
         let n = self.config.tile_cells;
-        let classes = self.config.classes();
-        let update = &self.update;
+        let (update, interleaved) = (&self.update, &self.interleaved);
         let fuse_tile = |(tile_plan, tile): &mut (&TilePlan, &mut Tile)| {
-            let mut scratch = SampleScratch::default();
-            let mut measured = vec![0.0f32; classes * n];
-            let mut row_buf = vec![0.0f32; n];
-            for span in &tile_plan.spans {
-                let len = span.len as usize;
-                let out = &mut measured[..classes * len];
-                plan.sample_span(span, local.probabilities, classes, &mut scratch, out);
-                fusion::logits_in_place(out);
-                update.fuse_span(tile, span.row as usize * n + span.start as usize, len, out, &mut row_buf);
-            }
+            kernel::fuse_tile(plan, tile_plan, interleaved, update, tile, n);
         };
         if work.len() == 1 {
             work.iter_mut().for_each(fuse_tile);

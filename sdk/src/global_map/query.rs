@@ -97,10 +97,11 @@ impl GlobalMap {
         let (key, cell) = self.tile_and_cell(gx, gy);
         let classes = self.config.classes();
         let (log_odds, observations) = match self.read_tile(key)? {
-            Some(tile) => (
-                (0..classes).map(|c| tile.log_odds_at(c, cell).unwrap_or(f32::NAN)).collect(),
-                tile.counts.get(cell).copied().unwrap_or(0),
-            ),
+            Some(tile) => {
+                let mut log_odds = vec![f32::NAN; classes];
+                tile.cell_log_odds(cell, &mut log_odds);
+                (log_odds, tile.counts.get(cell).copied().unwrap_or(0))
+            }
             None => (self.update.prior_log_odds.clone(), 0),
         };
         let probabilities = log_odds.iter().map(|&l| sigmoid(l)).collect();
@@ -163,9 +164,7 @@ impl GlobalMap {
         let mut observations = vec![0u16; cells];
 
         let n = self.config.tile_cells as i64;
-        let mut buf = vec![0.0f32; n as usize];
-        let mut best = vec![0.0f32; n as usize];
-        let mut best_class = vec![0u8; n as usize];
+        let mut buf = vec![0.0f32; n as usize * classes];
         for ty in gy0.div_euclid(n)..=(gy1 - 1).div_euclid(n) {
             for tx in gx0.div_euclid(n)..=(gx1 - 1).div_euclid(n) {
                 let key = super::TileKey { tx: tx as i32, ty: ty as i32 };
@@ -175,23 +174,18 @@ impl GlobalMap {
                 for gy in gy0.max(ty * n)..gy1.min((ty + 1) * n) {
                     let tile_cell = ((gy - ty * n) * n + (cx0 - tx * n)) as usize;
                     let out_cell = (gy - gy0) as usize * cols + (cx0 - gx0) as usize;
-                    best[..len].fill(f32::NEG_INFINITY);
-                    for class in 0..classes {
-                        tile.read_span(class, tile_cell, &mut buf[..len]);
-                        let dst = &mut probabilities[class * cells + out_cell..][..len];
-                        for k in 0..len {
-                            dst[k] = sigmoid(buf[k]);
-                            if buf[k] > best[k] {
-                                best[k] = buf[k];
-                                best_class[k] = class as u8;
-                            }
-                        }
+                    let span = &mut buf[..len * classes];
+                    if !tile.span_log_odds(tile_cell, classes, span) {
+                        continue;
                     }
                     let counts = tile.counts.get(tile_cell..tile_cell + len).unwrap_or(&[]);
-                    for (k, &count) in counts.iter().enumerate() {
+                    for (k, (cell_l, &count)) in span.chunks_exact(classes).zip(counts).enumerate() {
+                        for (class, &l) in cell_l.iter().enumerate() {
+                            probabilities[class * cells + out_cell + k] = sigmoid(l);
+                        }
                         observations[out_cell + k] = count;
                         if count > 0 {
-                            labels[out_cell + k] = best_class[k];
+                            labels[out_cell + k] = argmax(cell_l).unwrap_or(UNOBSERVED_LABEL);
                         }
                     }
                 }

@@ -80,9 +80,7 @@ impl GlobalMap {
                     let label = if tile.counts.get(cell).copied().unwrap_or(0) == 0 {
                         UNOBSERVED_LABEL
                     } else {
-                        for (c, l) in log_odds.iter_mut().enumerate() {
-                            *l = tile.log_odds_at(c, cell).unwrap_or(f32::NEG_INFINITY);
-                        }
+                        tile.cell_log_odds(cell, &mut log_odds);
                         let mut best = 0;
                         for c in 1..classes {
                             if log_odds[c] > log_odds[best] {

@@ -1,8 +1,9 @@
 //! One square tile of a global map: a log-odds plane per class and an observation count per
 //! cell, and the tile's binary file format (shared by saved maps and spill files).
 //!
-//! Layout in memory: `log_odds[class * n * n + row * n + col]`, `counts[row * n + col]`, with
-//! `n = tile_cells`, row along world y (row 0 = smallest y) and col along world x.
+//! Layout in memory: `log_odds[(row * n + col) * classes + class]` (classes interleaved, so a
+//! row span of cells is one contiguous run), `counts[row * n + col]`, with `n = tile_cells`,
+//! row along world y (row 0 = smallest y) and col along world x.
 //!
 //! File (little-endian): magic `L2MTILE\0`, format version `u32`, `tx i32`, `ty i32`,
 //! `tile_cells u32`, `classes u32`, storage `u32` (0 = f32, 1 = f16), the log-odds values,
@@ -78,43 +79,33 @@ impl Tile {
     pub(crate) fn new(shape: &TileShape, prior_log_odds: &[f32]) -> Tile {
         let cells = shape.cells();
         let log_odds = match shape.storage {
-            Storage::F32 => LogOdds::F32(prior_log_odds.iter().flat_map(|&l| std::iter::repeat_n(l, cells)).collect()),
-            Storage::F16 => LogOdds::F16(
-                prior_log_odds.iter().flat_map(|&l| std::iter::repeat_n(f16::from_f32(l), cells)).collect(),
-            ),
+            Storage::F32 => LogOdds::F32(prior_log_odds.repeat(cells)),
+            Storage::F16 => {
+                LogOdds::F16(prior_log_odds.iter().map(|&l| f16::from_f32(l)).collect::<Vec<_>>().repeat(cells))
+            }
         };
         Tile { log_odds, counts: vec![0; cells] }
     }
 
-    /// The log-odds of `class` at flat cell index `cell` (`None` out of range).
+    /// The log-odds of all classes at flat cell index `cell` into `out` (`out.len()` = classes);
+    /// false when `cell` is out of range.
     #[inline]
-    pub(crate) fn log_odds_at(&self, class: usize, cell: usize) -> Option<f32> {
-        let n = self.counts.len();
-        if cell >= n {
-            return None;
-        }
-        let i = class.checked_mul(n)?.checked_add(cell)?;
+    pub(crate) fn cell_log_odds(&self, cell: usize, out: &mut [f32]) -> bool {
+        let c = out.len();
+        let range = cell * c..(cell + 1) * c;
         match &self.log_odds {
-            LogOdds::F32(v) => v.get(i).copied(),
-            LogOdds::F16(v) => v.get(i).map(|h| h.to_f32()),
+            LogOdds::F32(v) => v.get(range).map(|src| out.copy_from_slice(src)).is_some(),
+            LogOdds::F16(v) => v.get(range).map(|src| src.convert_to_f32_slice(out)).is_some(),
         }
     }
 
-    /// Copies `len` log-odds of `class` starting at flat cell `start` into `out` as f32.
-    pub(crate) fn read_span(&self, class: usize, start: usize, out: &mut [f32]) {
-        let n = self.counts.len();
-        let from = class * n + start;
+    /// The log-odds of the cells `start ..` into `out` (`[cells, classes]`, whole cells);
+    /// false when out of range.
+    pub(crate) fn span_log_odds(&self, start: usize, classes: usize, out: &mut [f32]) -> bool {
+        let range = start * classes..start * classes + out.len();
         match &self.log_odds {
-            LogOdds::F32(v) => {
-                if let Some(src) = v.get(from..from + out.len()) {
-                    out.copy_from_slice(src);
-                }
-            }
-            LogOdds::F16(v) => {
-                if let Some(src) = v.get(from..from + out.len()) {
-                    src.convert_to_f32_slice(out);
-                }
-            }
+            LogOdds::F32(v) => v.get(range).map(|src| out.copy_from_slice(src)).is_some(),
+            LogOdds::F16(v) => v.get(range).map(|src| src.convert_to_f32_slice(out)).is_some(),
         }
     }
 
@@ -209,8 +200,9 @@ mod tests {
             let bytes = t.encode(key, &shape);
             assert_eq!(bytes.len(), shape.file_bytes());
             assert_eq!(Tile::decode(&bytes, key, &shape).unwrap(), t);
-            assert_eq!(t.log_odds_at(2, 0), Some(2.0));
-            assert_eq!(t.log_odds_at(3, 0), None);
+            let mut cell = [0.0f32; 3];
+            assert!(t.cell_log_odds(0, &mut cell) && cell == [-1.0, 0.5, 2.0]);
+            assert!(!t.cell_log_odds(64, &mut cell));
             let e = Tile::decode(&bytes, TileKey { tx: -3, ty: 13 }, &shape).unwrap_err();
             assert!(e.contains("ty"), "{e}");
             let mut flipped = bytes.clone();

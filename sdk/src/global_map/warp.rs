@@ -199,68 +199,6 @@ impl WarpPlan {
     }
 }
 
-/// Reusable buffers of one tile's sampling.
-#[derive(Debug, Default)]
-pub(crate) struct SampleScratch {
-    index: Vec<u32>,
-    wx: Vec<f32>,
-    wy: Vec<f32>,
-}
-
-impl WarpPlan {
-    /// Samples the local probabilities for one span into `out[class * len + k]`
-    /// (`out.len() >= classes * len`).
-    ///
-    /// # Shapes
-    /// `probabilities`: `[classes, local_rows, local_cols]`; `out`: `[classes, span.len]`.
-    pub(crate) fn sample_span(
-        &self,
-        span: &RowSpan,
-        probabilities: &[f32],
-        classes: usize,
-        scratch: &mut SampleScratch,
-        out: &mut [f32],
-    ) {
-        let len = span.len as usize;
-        let (rows, cols) = (self.local_rows, self.local_cols);
-        let cells = rows * cols;
-        let (x_last, y_last) = ((cols - 1) as f32, (rows - 1) as f32);
-        scratch.index.clear();
-        scratch.wx.clear();
-        scratch.wy.clear();
-        for k in 0..len {
-            let col = (span.start as usize + k) as f32;
-            let fx = (span.fx_at_col0 + col * self.dfx_per_col).clamp(0.0, x_last);
-            let fy = (span.fy_at_col0 + col * self.dfy_per_col).clamp(0.0, y_last);
-            // fx, fy >= 0, so truncation is floor; the last cell pairs with its left neighbour
-            // at weight 1 so no index leaves the grid.
-            let x0 = (fx as usize).min(cols - 2);
-            let y0 = (fy as usize).min(rows - 2);
-            scratch.wx.push(fx - x0 as f32);
-            scratch.wy.push(fy - y0 as f32);
-            scratch.index.push((y0 * cols + x0) as u32);
-        }
-        for class in 0..classes {
-            let (Some(plane), Some(dst)) =
-                (probabilities.get(class * cells..(class + 1) * cells), out.get_mut(class * len..(class + 1) * len))
-            else {
-                return;
-            };
-            for (((d, &i), &wx), &wy) in dst.iter_mut().zip(&scratch.index).zip(&scratch.wx).zip(&scratch.wy) {
-                let i = i as usize;
-                *d = match plane.get(i..i + cols + 2) {
-                    Some(q) => {
-                        let top = q[0] + wx * (q[1] - q[0]);
-                        let bottom = q[cols] + wx * (q[cols + 1] - q[cols]);
-                        top + wy * (bottom - top)
-                    }
-                    None => f32::NAN,
-                };
-            }
-        }
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::super::test_support::{local_map_from, Rng};

@@ -1,0 +1,236 @@
+//! The per-tile warp + fuse kernel: for every footprint span of a tile, sample the local map
+//! bilinearly, take the logits, update the log-odds.
+//!
+//! One implementation, specialised twice over: by class count (1 to 4 become constants, so
+//! the loops over a cell's classes unroll into SIMD lanes) and by CPU (on x86-64 with AVX2 and
+//! FMA, detected at run time, the same code is compiled for those instructions: 8 lanes and
+//! fused multiply-adds; elsewhere for the baseline target).
+
+use super::fusion::Update;
+use super::tile::Tile;
+use super::warp::{RowSpan, TilePlan, WarpPlan};
+
+/// Transposes `[classes, cells]` probabilities into `[cells, classes]` (into `out`), so a
+/// cell's classes are adjacent for the sampler.
+pub(crate) fn interleave_classes(probabilities: &[f32], classes: usize, out: &mut Vec<f32>) {
+    match classes {
+        1 => interleave_impl(probabilities, 1, out),
+        2 => interleave_impl(probabilities, 2, out),
+        3 => interleave_impl(probabilities, 3, out),
+        4 => interleave_impl(probabilities, 4, out),
+        c => interleave_impl(probabilities, c, out),
+    }
+}
+
+#[inline(always)]
+fn interleave_impl(probabilities: &[f32], classes: usize, out: &mut Vec<f32>) {
+    let cells = probabilities.len() / classes.max(1);
+    // Every value is overwritten below: only a size change needs the buffer rebuilt.
+    if out.len() != cells * classes {
+        out.clear();
+        out.resize(cells * classes, 0.0);
+    }
+    // Blocks of 4 cells: 4 contiguous reads per class, one contiguous write.
+    const B: usize = 4;
+    for (block, dst) in out.chunks_exact_mut(B * classes).enumerate() {
+        for class in 0..classes {
+            let from = class * cells + block * B;
+            let Some(src) = probabilities.get(from..from + B) else { return };
+            for (k, &p) in src.iter().enumerate() {
+                dst[k * classes + class] = p;
+            }
+        }
+    }
+    for cell in (cells / B) * B..cells {
+        for class in 0..classes {
+            if let (Some(dst), Some(&p)) = (out.get_mut(cell * classes + class), probabilities.get(class * cells + cell))
+            {
+                *dst = p;
+            }
+        }
+    }
+}
+
+/// Warps the local map into one tile and fuses it.
+///
+/// # Shapes
+/// `interleaved`: `[local_rows, local_cols, classes]`; `tile`: `tile_cells x tile_cells`.
+pub(crate) fn fuse_tile(
+    plan: &WarpPlan,
+    tile_plan: &TilePlan,
+    interleaved: &[f32],
+    update: &Update,
+    tile: &mut Tile,
+    tile_cells: usize,
+) {
+    #[cfg(target_arch = "x86_64")]
+    if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
+        // SAFETY: the CPU supports AVX2 and FMA, checked just above.
+        unsafe { fuse_tile_avx2(plan, tile_plan, interleaved, update, tile, tile_cells) };
+        return;
+    }
+    fuse_tile_portable(plan, tile_plan, interleaved, update, tile, tile_cells)
+}
+
+/// Dispatches on the class count so that 1 to 4 classes get constant-folded loops.
+macro_rules! by_classes {
+    ($fma:expr, $plan:expr, $tile_plan:expr, $interleaved:expr, $update:expr, $tile:expr, $n:expr) => {
+        match $update.prior_log_odds.len() {
+            1 => fuse_tile_body::<1>(1, $fma, $plan, $tile_plan, $interleaved, $update, $tile, $n),
+            2 => fuse_tile_body::<2>(2, $fma, $plan, $tile_plan, $interleaved, $update, $tile, $n),
+            3 => fuse_tile_body::<3>(3, $fma, $plan, $tile_plan, $interleaved, $update, $tile, $n),
+            4 => fuse_tile_body::<4>(4, $fma, $plan, $tile_plan, $interleaved, $update, $tile, $n),
+            c => fuse_tile_body::<0>(c, $fma, $plan, $tile_plan, $interleaved, $update, $tile, $n),
+        }
+    };
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+fn fuse_tile_avx2(
+    plan: &WarpPlan,
+    tile_plan: &TilePlan,
+    interleaved: &[f32],
+    update: &Update,
+    tile: &mut Tile,
+    tile_cells: usize,
+) {
+    by_classes!(true, plan, tile_plan, interleaved, update, tile, tile_cells)
+}
+
+fn fuse_tile_portable(
+    plan: &WarpPlan,
+    tile_plan: &TilePlan,
+    interleaved: &[f32],
+    update: &Update,
+    tile: &mut Tile,
+    tile_cells: usize,
+) {
+    by_classes!(false, plan, tile_plan, interleaved, update, tile, tile_cells)
+}
+
+/// `C` is the class count as a constant, or 0 for any count (`classes`).
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn fuse_tile_body<const C: usize>(
+    classes: usize,
+    fma: bool,
+    plan: &WarpPlan,
+    tile_plan: &TilePlan,
+    interleaved: &[f32],
+    update: &Update,
+    tile: &mut Tile,
+    tile_cells: usize,
+) {
+    let mut measured = vec![0.0f32; classes * tile_cells];
+    let mut scratch = vec![0.0f32; classes * tile_cells];
+    for span in &tile_plan.spans {
+        let len = span.len as usize;
+        let out = &mut measured[..classes * len];
+        let sampled = if C == 0 {
+            sample_span(classes, plan, span, interleaved, out)
+        } else {
+            sample_span_const::<C>(plan, span, interleaved, out)
+        };
+        if !sampled {
+            continue;
+        }
+        let start = span.row as usize * tile_cells + span.start as usize;
+        update.fuse_span(classes, fma, tile, (start, len), out, &mut scratch);
+    }
+}
+
+/// Samples the local probabilities bilinearly for one span into `out[k * classes + class]`,
+/// edge-clamped: outside the outer cell centres the border cells' values hold.
+///
+/// False (and `out` partly written) if a sample fell outside `interleaved`, which the
+/// planner's spans rule out.
+///
+/// # Shapes
+/// `interleaved`: `[local_rows, local_cols, classes]`; `out`: `[span.len, classes]`.
+#[inline(always)]
+fn sample_span(
+    classes: usize,
+    plan: &WarpPlan,
+    span: &RowSpan,
+    interleaved: &[f32],
+    out: &mut [f32],
+) -> bool {
+    let (rows, cols) = (plan.local_rows, plan.local_cols);
+    let (x_max, y_max) = (cols as i32 - 2, rows as i32 - 2);
+    let row_stride = cols * classes;
+    let start = span.start as i32;
+    for (k, dst) in out.chunks_exact_mut(classes).take(span.len as usize).enumerate() {
+        // The planner's expression, so every sample lies in the footprint.
+        let col = (start + k as i32) as f32;
+        let fx = span.fx_at_col0 + col * plan.dfx_per_col;
+        let fy = span.fy_at_col0 + col * plan.dfy_per_col;
+        // Cell pair (x0, x0 + 1) with x0 in [0, cols - 2]; the weight, clamped to [0, 1],
+        // holds the border value beyond the outer cell centres.
+        let x0 = (fx as i32).clamp(0, x_max);
+        let y0 = (fy as i32).clamp(0, y_max);
+        let wx = clamp01(fx - x0 as f32);
+        let wy = clamp01(fy - y0 as f32);
+        let i = (y0 as usize * cols + x0 as usize) * classes;
+        let (Some(top), Some(bottom)) = (
+            interleaved.get(i..i + 2 * classes),
+            interleaved.get(i + row_stride..i + row_stride + 2 * classes),
+        ) else {
+            return false;
+        };
+        // Plain multiply-adds: fused ones keep this loop from becoming one SIMD operation.
+        for c in 0..classes {
+            let t = top[c] + wx * (top[classes + c] - top[c]);
+            let b = bottom[c] + wx * (bottom[classes + c] - bottom[c]);
+            dst[c] = t + wy * (b - t);
+        }
+    }
+    true
+}
+
+/// [`sample_span`] for a constant class count: each cell's classes are computed as one array,
+/// which the compiler turns into SIMD lanes.
+#[inline(always)]
+fn sample_span_const<const C: usize>(plan: &WarpPlan, span: &RowSpan, interleaved: &[f32], out: &mut [f32]) -> bool {
+    let (rows, cols) = (plan.local_rows, plan.local_cols);
+    let (x_max, y_max) = (cols as i32 - 2, rows as i32 - 2);
+    let row_stride = cols * C;
+    let start = span.start as i32;
+    for (k, dst) in out.chunks_exact_mut(C).take(span.len as usize).enumerate() {
+        // The planner's expression, so every sample lies in the footprint.
+        let col = (start + k as i32) as f32;
+        let fx = span.fx_at_col0 + col * plan.dfx_per_col;
+        let fy = span.fy_at_col0 + col * plan.dfy_per_col;
+        // Cell pair (x0, x0 + 1) with x0 in [0, cols - 2]; the weight, clamped to [0, 1],
+        // holds the border value beyond the outer cell centres.
+        let x0 = (fx as i32).clamp(0, x_max);
+        let y0 = (fy as i32).clamp(0, y_max);
+        let wx = clamp01(fx - x0 as f32);
+        let wy = clamp01(fy - y0 as f32);
+        let i = (y0 as usize * cols + x0 as usize) * C;
+        // One check for the 2 x 2 cells: rows y0 and y0 + 1, columns x0 and x0 + 1.
+        let Some(window) = interleaved.get(i..i + row_stride + 2 * C) else { return false };
+        let cell = |at: usize| -> Option<[f32; C]> { window.get(at..at + C)?.try_into().ok() };
+        let (Some(a), Some(b), Some(c), Some(e)) = (cell(0), cell(C), cell(row_stride), cell(row_stride + C)) else {
+            return false;
+        };
+        let v: [f32; C] = std::array::from_fn(|j| {
+            let top = a[j] + wx * (b[j] - a[j]);
+            let bottom = c[j] + wx * (e[j] - c[j]);
+            top + wy * (bottom - top)
+        });
+        dst.copy_from_slice(&v);
+    }
+    true
+}
+
+/// `d` clamped to [0, 1], written as comparisons so it compiles to min / max instructions.
+#[inline(always)]
+fn clamp01(d: f32) -> f32 {
+    let d = if d < 0.0 { 0.0 } else { d };
+    if d > 1.0 {
+        1.0
+    } else {
+        d
+    }
+}
