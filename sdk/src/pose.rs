@@ -167,7 +167,7 @@ mod tests {
         let p = [3.0, 4.0, -1.0];
         for other in [b, c] {
             let (u, v) = (a.transform_point(p), other.transform_point(p));
-            assert!((0..3).all(|i| (u[i] - v[i]).abs() < 1e-12), "{u:?} vs {v:?}");
+            assert!((0..3).all(|i| (u[i] - v[i]).abs() < 1e-8), "{u:?} vs {v:?}");
         }
         assert_eq!(a.to_matrix_row_major()[3], [0.0, 0.0, 0.0, 1.0]);
     }

@@ -116,7 +116,9 @@ impl GlobalMapConfig {
                 self.prior_probabilities.len().to_string(),
             );
         }
-        if !(self.log_odds_min.is_finite() && self.log_odds_max.is_finite() && self.log_odds_min < self.log_odds_max)
+        if !(self.log_odds_min.is_finite()
+            && self.log_odds_max.is_finite()
+            && self.log_odds_min < self.log_odds_max)
         {
             return bad(
                 "log_odds_min / log_odds_max",
@@ -125,7 +127,7 @@ impl GlobalMapConfig {
             );
         }
         for (i, (&p, l)) in self.prior_probabilities.iter().zip(self.prior_log_odds()).enumerate() {
-            if !(p > 0.0 && p < 1.0) || !(self.log_odds_min..=self.log_odds_max).contains(&l) {
+            if !(p > 0.0 && p < 1.0 && (self.log_odds_min..=self.log_odds_max).contains(&l)) {
                 return bad(
                     &format!("prior_probabilities[{i}]"),
                     &format!(

@@ -43,7 +43,8 @@ fn interleave_impl(probabilities: &[f32], classes: usize, out: &mut Vec<f32>) {
     }
     for cell in (cells / B) * B..cells {
         for class in 0..classes {
-            if let (Some(dst), Some(&p)) = (out.get_mut(cell * classes + class), probabilities.get(class * cells + cell))
+            if let (Some(dst), Some(&p)) =
+                (out.get_mut(cell * classes + class), probabilities.get(class * cells + cell))
             {
                 *dst = p;
             }
@@ -191,7 +192,12 @@ fn sample_span(
 /// [`sample_span`] for a constant class count: each cell's classes are computed as one array,
 /// which the compiler turns into SIMD lanes.
 #[inline(always)]
-fn sample_span_const<const C: usize>(plan: &WarpPlan, span: &RowSpan, interleaved: &[f32], out: &mut [f32]) -> bool {
+fn sample_span_const<const C: usize>(
+    plan: &WarpPlan,
+    span: &RowSpan,
+    interleaved: &[f32],
+    out: &mut [f32],
+) -> bool {
     let (rows, cols) = (plan.local_rows, plan.local_cols);
     let (x_max, y_max) = (cols as i32 - 2, rows as i32 - 2);
     let row_stride = cols * C;
@@ -211,7 +217,8 @@ fn sample_span_const<const C: usize>(plan: &WarpPlan, span: &RowSpan, interleave
         // One check for the 2 x 2 cells: rows y0 and y0 + 1, columns x0 and x0 + 1.
         let Some(window) = interleaved.get(i..i + row_stride + 2 * C) else { return false };
         let cell = |at: usize| -> Option<[f32; C]> { window.get(at..at + C)?.try_into().ok() };
-        let (Some(a), Some(b), Some(c), Some(e)) = (cell(0), cell(C), cell(row_stride), cell(row_stride + C)) else {
+        let (Some(a), Some(b), Some(c), Some(e)) = (cell(0), cell(C), cell(row_stride), cell(row_stride + C))
+        else {
             return false;
         };
         let v: [f32; C] = std::array::from_fn(|j| {

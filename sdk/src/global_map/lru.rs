@@ -159,7 +159,12 @@ impl Tiles {
                     let tile = Tile::new(&self.shape, &self.prior_log_odds);
                     self.entries.insert(
                         key,
-                        Entry { place: Place::Resident(Box::new(tile)), dirty: true, committed: None, last_used: clock },
+                        Entry {
+                            place: Place::Resident(Box::new(tile)),
+                            dirty: true,
+                            committed: None,
+                            last_used: clock,
+                        },
                     );
                 }
             }
@@ -226,7 +231,8 @@ impl Tiles {
         let new_place = if !entry.dirty && entry.committed.is_some() && store_ok {
             Place::Stored
         } else {
-            let path = spill_path.ok_or_else(|| Error::Internal("eviction without a spill directory".into()))?;
+            let path =
+                spill_path.ok_or_else(|| Error::Internal("eviction without a spill directory".into()))?;
             if let Place::Resident(tile) = &entry.place {
                 let bytes = tile.encode(key, &self.shape);
                 std::fs::write(&path, bytes).map_err(|e| Error::io(&path, e))?;
@@ -257,7 +263,8 @@ impl Tiles {
             }
             _ => Place::Stored,
         };
-        self.entries.insert(key, Entry { place, dirty: false, committed: Some(committed), last_used: self.clock });
+        self.entries
+            .insert(key, Entry { place, dirty: false, committed: Some(committed), last_used: self.clock });
     }
 
     /// Removes this map's spill files.
@@ -273,5 +280,65 @@ impl Tiles {
 impl Drop for Tiles {
     fn drop(&mut self) {
         self.remove_spill_files();
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::test_support::{assert_same_map, integrate_frames};
+    use super::super::{GlobalMap, GlobalMapConfig, LoadOptions, Storage};
+    use super::*;
+
+    fn config() -> GlobalMapConfig {
+        GlobalMapConfig { storage: Storage::F16, tile_cells: 64, ..GlobalMapConfig::map_setting() }
+    }
+
+    #[test]
+    fn a_budget_bounds_resident_tiles_and_spilled_tiles_round_trip() {
+        let tmp = tempfile::tempdir().unwrap();
+        let spill_dir = tmp.path().join("spill");
+        let budget = TileBudget { max_resident_tiles: 12, spill_dir: spill_dir.clone() };
+        let mut bounded = GlobalMap::new(config()).unwrap();
+        bounded.set_tile_budget(Some(budget.clone())).unwrap();
+        let mut unbounded = GlobalMap::new(config()).unwrap();
+        // A single frame covers more tiles than the budget: it is fused in chunks.
+        for k in 0..12 {
+            integrate_frames(&mut bounded, k..k + 1);
+            integrate_frames(&mut unbounded, k..k + 1);
+            assert!(
+                bounded.resident_tile_count() <= 12,
+                "frame {k}: {} resident",
+                bounded.resident_tile_count()
+            );
+        }
+        assert!(bounded.tile_count() > 3 * 12, "{} tiles", bounded.tile_count());
+        assert_eq!(bounded.resident_bytes(), 12 * 64 * 64 * (4 * 2 + 2));
+        assert_same_map(&bounded, &unbounded);
+        let rect = bounded.bounds().unwrap();
+        assert_eq!(bounded.rasterize(&rect).unwrap(), unbounded.rasterize(&rect).unwrap());
+
+        // Saving writes the spilled tiles too; a bounded load reads lazily from the directory.
+        let dir = tmp.path().join("map");
+        bounded.save(&dir).unwrap();
+        assert!(bounded.resident_tile_count() <= 12);
+        let loaded =
+            GlobalMap::load(&dir, LoadOptions { strict: true, budget: Some(budget.clone()) }).unwrap();
+        let mut loaded = loaded.map;
+        assert!(loaded.resident_tile_count() <= 12);
+        assert_same_map(&loaded, &unbounded);
+        integrate_frames(&mut loaded, 12..15);
+        integrate_frames(&mut unbounded, 12..15);
+        assert!(loaded.resident_tile_count() <= 12);
+        assert_same_map(&loaded, &unbounded);
+
+        // Spill files go with the maps.
+        drop(bounded);
+        drop(loaded);
+        assert_eq!(std::fs::read_dir(&spill_dir).unwrap().count(), 0);
+        let e = GlobalMap::new(config())
+            .unwrap()
+            .set_tile_budget(Some(TileBudget { max_resident_tiles: 0, spill_dir }))
+            .unwrap_err();
+        assert!(e.to_string().contains("max_resident_tiles"), "{e}");
     }
 }

@@ -1,7 +1,7 @@
 //! Global maps: local maps warped into the world frame with the ego pose and fused over time
 //! by per-cell, per-class Bayesian log-odds filtering, in square tiles.
 //!
-//! Frames: local maps are in the ego frame ([`GridSpec`] layout); the map is in the world
+//! Frames: local maps are in the ego frame ([`GridSpec`](crate::grid::GridSpec) layout); the map is in the world
 //! frame (the log's global / city frame), metres, cut into cells of
 //! [`GlobalMapConfig::resolution_m`] and tiles of [`GlobalMapConfig::tile_cells`] cells keyed by
 //! integer [`TileKey`]s. The warp uses the planar part of `world_from_ego` ([`Pose::to_bev`]):
@@ -48,7 +48,9 @@ pub use lru::TileBudget;
 pub use query::{CellEstimate, Raster, WorldRect, MAX_RASTER_CELLS, UNOBSERVED_LABEL};
 #[cfg(feature = "render")]
 pub use render::RenderInfo;
-pub use store::{LoadOptions, LoadedMap, SaveReport, TileProblem, MANIFEST_FILE, MAP_FORMAT, MAP_FORMAT_VERSION};
+pub use store::{
+    LoadOptions, LoadedMap, SaveReport, TileProblem, MANIFEST_FILE, MAP_FORMAT, MAP_FORMAT_VERSION,
+};
 pub use tile::TileKey;
 pub use warp::LocalMapView;
 
@@ -85,7 +87,8 @@ impl GlobalMap {
     pub fn new(config: GlobalMapConfig) -> Result<Self> {
         config.validate()?;
         let prior_log_odds = config.prior_log_odds();
-        let shape = TileShape { tile_cells: config.tile_cells, classes: config.classes(), storage: config.storage };
+        let shape =
+            TileShape { tile_cells: config.tile_cells, classes: config.classes(), storage: config.storage };
         Ok(GlobalMap {
             update: Update {
                 prior_log_odds: prior_log_odds.clone(),
@@ -239,5 +242,56 @@ impl GlobalMap {
     #[cfg(test)]
     pub(crate) fn tile_for_tests(&self, key: TileKey) -> Option<Tile> {
         self.read_tile(key).ok().flatten().map(|t| t.into_owned())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::grid::GridSpec;
+
+    #[test]
+    fn bad_local_maps_and_poses_are_typed_errors() {
+        let mut map = GlobalMap::new(GlobalMapConfig::map_setting()).unwrap();
+        let grid = GridSpec::MAP_SETTING;
+        let p = vec![0.25f32; 4 * grid.cells()];
+        let e = LocalMapView::new(&grid, 4, &p[1..]).unwrap_err();
+        assert!(e.to_string().contains("probabilities: expected classes x rows x cols"), "{e}");
+        let e = map.integrate(
+            LocalMapView { grid: &grid, classes: 2, probabilities: &p[..2 * grid.cells()] },
+            &Pose::identity(),
+        );
+        assert!(e.unwrap_err().to_string().contains("classes: expected 4"));
+        let tiny = GridSpec { x_max_m: -29.85, ..grid };
+        let e = LocalMapView::new(&tiny, 4, &p[..4 * tiny.cells()]).unwrap_err();
+        assert!(e.to_string().contains("at least 2 x 2"), "{e}");
+        let far = Pose::from_xy_yaw(1e12, 0.0, 0.0);
+        let e = map.integrate(LocalMapView::new(&grid, 4, &p).unwrap(), &far).unwrap_err();
+        assert_eq!(e.code(), crate::ErrorCode::InvalidArgument);
+        assert!(map.cell_at(f64::NAN, 0.0).is_err());
+        assert_eq!(map.tile_count(), 0);
+        assert!(map.trajectory().is_empty());
+    }
+
+    /// Memory per km of driving with f16 storage: a straight 1 km drive (a keyframe every 5 m,
+    /// 2 Hz at 36 km/h) along x and along the diagonal.
+    #[test]
+    fn memory_per_km_with_f16_storage() {
+        let grid = GridSpec::MAP_SETTING;
+        let p = vec![0.25f32; 4 * grid.cells()];
+        for (name, heading) in [("along x", 0.0f64), ("diagonal", std::f64::consts::FRAC_PI_4)] {
+            let mut map = GlobalMap::new(GlobalMapConfig::map_setting()).unwrap();
+            for k in 0..=200 {
+                let s = k as f64 * 5.0;
+                let pose = Pose::from_xy_yaw(1000.0 + s * heading.cos(), 2000.0 + s * heading.sin(), heading);
+                map.integrate(LocalMapView::new(&grid, 4, &p).unwrap(), &pose).unwrap();
+            }
+            let per_tile = 256 * 256 * (4 * 2 + 2);
+            assert_eq!(map.resident_bytes(), map.tile_count() * per_tile);
+            let mib = map.resident_bytes() as f64 / (1024.0 * 1024.0);
+            println!("1 km {name}: {} tiles of 38.4 m, {mib:.1} MiB with f16", map.tile_count());
+            // The footprint sweeps 1060 m x 30 m (or its diagonal); tiles add the edges.
+            assert!(map.tile_count() >= 56 && mib < 45.0, "{name}: {} tiles, {mib} MiB", map.tile_count());
+        }
     }
 }

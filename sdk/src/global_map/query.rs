@@ -90,21 +90,28 @@ pub struct Raster {
 }
 
 impl GlobalMap {
-    /// The state of the cell holding a world point; an unobserved cell reports the prior.
+    /// The state of the cell holding a world point; an unobserved cell reports exactly the prior.
     /// A tile not in memory is read from disk.
     pub fn cell_at(&self, x_in_world_m: f64, y_in_world_m: f64) -> Result<CellEstimate> {
         let (gx, gy) = self.cell_index(x_in_world_m, y_in_world_m)?;
         let (key, cell) = self.tile_and_cell(gx, gy);
         let classes = self.config.classes();
         let (log_odds, observations) = match self.read_tile(key)? {
-            Some(tile) => {
-                let mut log_odds = vec![f32::NAN; classes];
-                tile.cell_log_odds(cell, &mut log_odds);
-                (log_odds, tile.counts.get(cell).copied().unwrap_or(0))
-            }
+            Some(tile) => match tile.counts.get(cell).copied().unwrap_or(0) {
+                // Exactly the prior, also where storage rounds it.
+                0 => (self.update.prior_log_odds.clone(), 0),
+                count => {
+                    let mut log_odds = vec![f32::NAN; classes];
+                    tile.cell_log_odds(cell, &mut log_odds);
+                    (log_odds, count)
+                }
+            },
             None => (self.update.prior_log_odds.clone(), 0),
         };
-        let probabilities = log_odds.iter().map(|&l| sigmoid(l)).collect();
+        let probabilities = match observations {
+            0 => self.config.prior_probabilities.clone(),
+            _ => log_odds.iter().map(|&l| sigmoid(l)).collect(),
+        };
         Ok(CellEstimate { log_odds, probabilities, observations })
     }
 
@@ -157,8 +164,8 @@ impl GlobalMap {
         }
         let cells = rows * cols;
         let mut probabilities = Vec::with_capacity(classes * cells);
-        for &l in &self.update.prior_log_odds {
-            probabilities.extend(std::iter::repeat_n(sigmoid(l), cells));
+        for &p in &self.config.prior_probabilities {
+            probabilities.extend(std::iter::repeat_n(p, cells));
         }
         let mut labels = vec![UNOBSERVED_LABEL; cells];
         let mut observations = vec![0u16; cells];
@@ -180,13 +187,15 @@ impl GlobalMap {
                     }
                     let counts = tile.counts.get(tile_cell..tile_cell + len).unwrap_or(&[]);
                     for (k, (cell_l, &count)) in span.chunks_exact(classes).zip(counts).enumerate() {
+                        // Unobserved cells keep the prior filled in above.
+                        if count == 0 {
+                            continue;
+                        }
                         for (class, &l) in cell_l.iter().enumerate() {
                             probabilities[class * cells + out_cell + k] = sigmoid(l);
                         }
                         observations[out_cell + k] = count;
-                        if count > 0 {
-                            labels[out_cell + k] = argmax(cell_l).unwrap_or(UNOBSERVED_LABEL);
-                        }
+                        labels[out_cell + k] = argmax(cell_l).unwrap_or(UNOBSERVED_LABEL);
                     }
                 }
             }

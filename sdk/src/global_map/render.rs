@@ -68,12 +68,12 @@ impl GlobalMap {
             for row in 0..n {
                 let gy = key.ty as i64 * n as i64 + row as i64;
                 let from_top = (gy0 + cells_y as i64 - 1 - gy) as usize;
-                if from_top % stride != 0 {
+                if !from_top.is_multiple_of(stride) {
                     continue;
                 }
                 for col in 0..n {
                     let from_left = (key.tx as i64 * n as i64 + col as i64 - gx0) as usize;
-                    if from_left % stride != 0 {
+                    if !from_left.is_multiple_of(stride) {
                         continue;
                     }
                     let cell = row * n + col;
@@ -115,7 +115,11 @@ impl GlobalMap {
         if let Some(&(x, y)) = points.last() {
             for dy in 0..5 {
                 for dx in 0..5 {
-                    put((x as usize + dx).saturating_sub(2), (y as usize + dy).saturating_sub(2), [255, 255, 255]);
+                    put(
+                        (x as usize + dx).saturating_sub(2),
+                        (y as usize + dy).saturating_sub(2),
+                        [255, 255, 255],
+                    );
                 }
             }
         }
@@ -153,5 +157,64 @@ impl GlobalMap {
         writer.write_image_data(&rgb).map_err(png_err)?;
         writer.finish().map_err(png_err)?;
         Ok(RenderInfo { width_px: width as u32, height_px: height as u32, cells_per_px: stride as u32 })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::test_support::integrate_frames;
+    use super::super::{GlobalMap, GlobalMapConfig};
+    use super::*;
+
+    #[test]
+    fn png_shows_the_classes_the_trajectory_and_a_legend() {
+        let tmp = tempfile::tempdir().unwrap();
+        let path = tmp.path().join("map.png");
+        let mut map = GlobalMap::new(GlobalMapConfig::map_setting()).unwrap();
+        integrate_frames(&mut map, 0..6);
+        let info = map.render_png(&path).unwrap();
+
+        let decoder = png::Decoder::new(std::io::BufReader::new(std::fs::File::open(&path).unwrap()));
+        let mut reader = decoder.read_info().unwrap();
+        let legend = reader
+            .info()
+            .uncompressed_latin1_text
+            .iter()
+            .find(|t| t.keyword == "legend")
+            .map(|t| t.text.clone())
+            .unwrap();
+        for name in &map.config().class_names {
+            assert!(legend.contains(name.as_str()), "{legend}");
+        }
+        let mut rgb = vec![0; reader.output_buffer_size().unwrap()];
+        let frame = reader.next_frame(&mut rgb).unwrap();
+        assert_eq!((frame.width, frame.height), (info.width_px, info.height_px));
+        let width = frame.width as usize;
+        let px = |x: usize, y: usize| -> [u8; 3] {
+            let i = (y * width + x) * 3;
+            [rgb[i], rgb[i + 1], rgb[i + 2]]
+        };
+        // The last pose is drawn in white; the legend swatches carry the class colours.
+        let bounds = map.bounds().unwrap();
+        let t = map.trajectory().last().unwrap().translation_m();
+        let res = map.config().resolution_m * info.cells_per_px as f64;
+        let (x, y) =
+            (LEGEND_PX + ((t[0] - bounds.x_min_m) / res) as usize, ((bounds.y_max_m - t[1]) / res) as usize);
+        assert_eq!(px(x, y), [255, 255, 255]);
+        for class in 0..4u8 {
+            assert_eq!(
+                px(5 + SWATCH_PX / 2, 4 + class as usize * (SWATCH_PX + 4) + SWATCH_PX / 2),
+                class_colour(class)
+            );
+        }
+        // Observed cells are coloured by their label; the map has both observed and unobserved cells.
+        let map_pixels: Vec<[u8; 3]> = (0..frame.height as usize)
+            .flat_map(|y| (LEGEND_PX..width).map(move |x| (x, y)))
+            .map(|(x, y)| px(x, y))
+            .collect();
+        let coloured = map_pixels.iter().filter(|p| (0..4).any(|c| **p == class_colour(c))).count();
+        let black = map_pixels.iter().filter(|p| **p == [0, 0, 0]).count();
+        assert!(coloured > 10_000 && black > 1_000, "{coloured} coloured, {black} black");
+        assert!(map.render_png(&tmp.path().join("missing/dir/map.png")).is_err());
     }
 }

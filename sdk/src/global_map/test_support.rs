@@ -53,3 +53,47 @@ pub(crate) fn local_map_from(
     }
     out
 }
+
+/// Frame `k` of a synthetic drive: a map-setting local map with random probabilities (the
+/// logits inside the default clamp bounds) and a pose 7 m further along a gentle curve.
+pub(crate) fn drive_frame(k: usize) -> (Vec<f32>, crate::pose::Pose) {
+    let grid = crate::GridSpec::MAP_SETTING;
+    let cells = grid.cells();
+    let mut rng = Rng(1000 + k as u64);
+    let mut p = vec![0.0f32; 4 * cells];
+    for cell in 0..cells {
+        let mut sum = 0.0;
+        for c in 1..4 {
+            let v = 0.15 + 0.13 * rng.uniform() as f32;
+            p[c * cells + cell] = v;
+            sum += v;
+        }
+        p[cell] = 1.0 - sum;
+    }
+    let k = k as f64;
+    (p, crate::pose::Pose::from_xy_yaw(100.0 + 7.0 * k, 50.0 + 3.0 * (0.2 * k).sin(), 0.1 * k))
+}
+
+/// Integrates `frames` into `map`.
+pub(crate) fn integrate_frames(map: &mut super::GlobalMap, frames: std::ops::Range<usize>) {
+    let grid = crate::GridSpec::MAP_SETTING;
+    for k in frames {
+        let (p, pose) = drive_frame(k);
+        map.integrate(super::LocalMapView::new(&grid, 4, &p).unwrap(), &pose).unwrap();
+    }
+}
+
+/// Asserts that two maps hold the same tiles with the same values and trajectories of the
+/// same length.
+pub(crate) fn assert_same_map(a: &super::GlobalMap, b: &super::GlobalMap) {
+    assert_eq!(a.tile_keys(), b.tile_keys());
+    for key in a.tile_keys() {
+        assert!(a.tile_for_tests(key) == b.tile_for_tests(key), "{key} differs");
+    }
+    assert_eq!(a.trajectory().len(), b.trajectory().len());
+    for (p, q) in a.trajectory().iter().zip(b.trajectory()) {
+        let (u, v) = (p.transform_point([1.0, 2.0, 3.0]), q.transform_point([1.0, 2.0, 3.0]));
+        assert!((0..3).all(|i| (u[i] - v[i]).abs() < 1e-9), "{u:?} vs {v:?}");
+    }
+    assert_eq!(a.config(), b.config());
+}

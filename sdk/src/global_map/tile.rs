@@ -80,9 +80,9 @@ impl Tile {
         let cells = shape.cells();
         let log_odds = match shape.storage {
             Storage::F32 => LogOdds::F32(prior_log_odds.repeat(cells)),
-            Storage::F16 => {
-                LogOdds::F16(prior_log_odds.iter().map(|&l| f16::from_f32(l)).collect::<Vec<_>>().repeat(cells))
-            }
+            Storage::F16 => LogOdds::F16(
+                prior_log_odds.iter().map(|&l| f16::from_f32(l)).collect::<Vec<_>>().repeat(cells),
+            ),
         };
         Tile { log_odds, counts: vec![0; cells] }
     }

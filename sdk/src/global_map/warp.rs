@@ -97,7 +97,12 @@ pub(crate) struct WarpPlan {
 impl WarpPlan {
     /// Plans the warp of a local map on `grid` taken at `world_from_ego` (BEV) into world cells
     /// of `resolution_m`, tiles of `tile_cells`.
-    pub(crate) fn new(grid: &GridSpec, world_from_ego: &BevPose, resolution_m: f64, tile_cells: usize) -> Result<Self> {
+    pub(crate) fn new(
+        grid: &GridSpec,
+        world_from_ego: &BevPose,
+        resolution_m: f64,
+        tile_cells: usize,
+    ) -> Result<Self> {
         let (rows, cols) = (grid.rows(), grid.cols());
         let local_res = grid.resolution_m as f64;
         let (x_min, y_min) = (grid.x_min_m as f64, grid.y_min_m as f64);
@@ -120,7 +125,7 @@ impl WarpPlan {
         let n = tile_cells as i64;
         let tile_of = |v: f64| -> Result<i64> {
             let cell = (v / resolution_m).floor();
-            if !(cell.abs() < (i32::MAX as f64) * n as f64) {
+            if cell.is_nan() || cell.abs() >= (i32::MAX as f64) * n as f64 {
                 return Err(Error::InvalidArgument(format!(
                     "pose: world coordinate {v} m is outside the map's tile index range"
                 )));
@@ -254,7 +259,8 @@ mod tests {
         let mut map = f32_map();
         // A multiple of the cell size: world cells coincide with local cells.
         let (tx, ty) = (22.5, -6.0);
-        let stats = map.integrate(LocalMapView::new(&grid, 4, &p).unwrap(), &Pose::from_xy_yaw(tx, ty, 0.0)).unwrap();
+        let stats =
+            map.integrate(LocalMapView::new(&grid, 4, &p).unwrap(), &Pose::from_xy_yaw(tx, ty, 0.0)).unwrap();
         assert_eq!(stats.cells, 400 * 200);
         check_cells(&map, &grid, &p, |x, y| (x + tx, y + ty));
         // Just outside the footprint nothing changed.
@@ -317,12 +323,18 @@ mod tests {
     /// The probability-weighted centre of `class`'s excess over `floor` within `r_m` of a point.
     fn blob_centre(map: &GlobalMap, class: usize, floor: f32, at: (f64, f64), r_m: f64) -> (f64, f64) {
         let raster = map
-            .rasterize(&WorldRect { x_min_m: at.0 - r_m, y_min_m: at.1 - r_m, x_max_m: at.0 + r_m, y_max_m: at.1 + r_m })
+            .rasterize(&WorldRect {
+                x_min_m: at.0 - r_m,
+                y_min_m: at.1 - r_m,
+                x_max_m: at.0 + r_m,
+                y_max_m: at.1 + r_m,
+            })
             .unwrap();
         let (mut sw, mut sx, mut sy) = (0.0, 0.0, 0.0);
         for row in 0..raster.rows {
             for col in 0..raster.cols {
-                let w = (raster.probabilities[(class * raster.rows + row) * raster.cols + col] - floor).max(0.0) as f64;
+                let w = (raster.probabilities[(class * raster.rows + row) * raster.cols + col] - floor)
+                    .max(0.0) as f64;
                 sw += w;
                 sx += w * (raster.x_min_m + (col as f64 + 0.5) * raster.resolution_m);
                 sy += w * (raster.y_min_m + (row as f64 + 0.5) * raster.resolution_m);
