@@ -196,7 +196,7 @@ pub fn logit_kd(teacher_logits: Tensor<4>, student_logits: Tensor<4>, temperatur
             student_logits.dims()
         )));
     }
-    if !(temperature > 0.0) {
+    if temperature.is_nan() || temperature <= 0.0 {
         return Err(Error::InvalidArgument(format!(
             "logit distillation: temperature must be > 0, found {temperature}"
         )));

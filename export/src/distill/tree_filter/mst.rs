@@ -133,8 +133,7 @@ pub fn minimum_spanning_tree(graph: GridGraph, weights: &[f32]) -> Vec<u32> {
             }
         }
         let mut merged = false;
-        for r in 0..n {
-            let e = cheapest[r];
+        for &e in &cheapest {
             if e == u32::MAX {
                 continue;
             }
