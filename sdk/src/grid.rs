@@ -116,21 +116,20 @@ impl GridSpec {
     /// (x/y outside the ranges, z outside [z_min, z_max), or not finite).
     #[inline]
     pub fn cell_of(&self, x_in_ego_m: f32, y_in_ego_m: f32, z_in_ego_m: f32) -> Option<(usize, usize)> {
-        if !(z_in_ego_m >= self.z_min_m && z_in_ego_m < self.z_max_m) {
+        // Range checks first (NaN fails every comparison), so the exclusive upper bounds hold
+        // exactly even where `span / resolution` rounds down in f32.
+        if !(z_in_ego_m >= self.z_min_m
+            && z_in_ego_m < self.z_max_m
+            && x_in_ego_m >= self.x_min_m
+            && x_in_ego_m < self.x_max_m
+            && y_in_ego_m >= self.y_min_m
+            && y_in_ego_m < self.y_max_m)
+        {
             return None;
         }
-        let c = ((x_in_ego_m - self.x_min_m) / self.resolution_m).floor();
-        let r = ((y_in_ego_m - self.y_min_m) / self.resolution_m).floor();
-        // NaN fails both comparisons.
-        if !(c >= 0.0 && r >= 0.0) {
-            return None;
-        }
-        let (r, c) = (r as usize, c as usize);
-        if r < self.rows() && c < self.cols() {
-            Some((r, c))
-        } else {
-            None
-        }
+        let c = ((x_in_ego_m - self.x_min_m) / self.resolution_m) as usize;
+        let r = ((y_in_ego_m - self.y_min_m) / self.resolution_m) as usize;
+        Some((r.min(self.rows() - 1), c.min(self.cols() - 1)))
     }
 
     /// The ego-frame (x, y) of the centre of cell (row, col), metres.
