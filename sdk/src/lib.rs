@@ -8,6 +8,7 @@
 
 pub mod error;
 pub mod grid;
+pub mod metrics;
 pub mod model_meta;
 pub mod points;
 pub mod pose;
