@@ -1,0 +1,12 @@
+//! Data: dataset loaders (nuScenes layout, Argoverse 2), HDMapNet ground truth, splits.
+
+pub mod av2;
+pub mod geojson;
+pub mod geometry;
+pub mod map_expansion;
+pub mod nuscenes;
+pub mod preview;
+pub mod rasterize;
+pub mod sample;
+pub mod split;
+pub mod vehicle_gt;
