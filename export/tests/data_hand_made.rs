@@ -6,10 +6,10 @@ use std::path::Path;
 
 use lidar2map::pose::BevPose;
 use lidar2map::GridSpec;
+use lidar2map_export::data::geometry::Rect;
 use lidar2map_export::data::map_expansion::MapExpansion;
 use lidar2map_export::data::nuscenes::NuScenesDataset;
 use lidar2map_export::data::rasterize::{rasterize_ego_patch, rasterize_world_rect, MapClass, RasterOptions};
-use lidar2map_export::data::geometry::Rect;
 use lidar2map_export::data::sample::{SampleOptions, TrainingSample};
 use serde_json::{json, Value};
 
@@ -30,7 +30,8 @@ fn hand_made_map() -> Value {
     };
     let a = [node("a0", -40.0, 3.075), node("a1", 40.0, 3.075)];
     let b = [node("b0", -40.0, 5.475), node("b1", 40.0, 5.475)];
-    let ped = [node("p0", 10.0, -10.0), node("p1", 14.0, -10.0), node("p2", 14.0, -4.0), node("p3", 10.0, -4.0)];
+    let ped =
+        [node("p0", 10.0, -10.0), node("p1", 14.0, -10.0), node("p2", 14.0, -4.0), node("p3", 10.0, -4.0)];
     let (y0, y1) = (-11.925, 6.075);
     let seg = [node("s0", -50.0, y0), node("s1", 0.0, y0), node("s2", 0.0, y1), node("s3", -50.0, y1)];
     let lane = [node("l0", -10.0, y0), node("l1", 50.0, y0), node("l2", 50.0, y1), node("l3", -10.0, y1)];
@@ -108,18 +109,23 @@ fn hand_made_map_gives_known_cells() {
 
     // Masks are disjoint and their union is the label raster.
     for (i, &l) in gt.labels.iter().enumerate() {
-        let set: Vec<u8> = MapClass::ALL.iter().filter(|c| gt.masks[c.mask_index()][i] != 0).map(|c| *c as u8).collect();
+        let set: Vec<u8> =
+            MapClass::ALL.iter().filter(|c| gt.masks[c.mask_index()][i] != 0).map(|c| *c as u8).collect();
         assert_eq!(set, if l == 0 { vec![] } else { vec![l] });
     }
 
     // A thicker line setting widens divider A to OpenCV's thickness 9 (rows 115..=125).
     let thick = RasterOptions { thickness_px: 9, ..Default::default() };
     let gt9 = rasterize_ego_patch(&map, &EGO, &grid, &thick).unwrap();
-    assert_eq!((114..=126).map(|r| gt9.label_at(r, 200).unwrap()).collect::<Vec<_>>(), vec![0, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 0]);
+    assert_eq!(
+        (114..=126).map(|r| gt9.label_at(r, 200).unwrap()).collect::<Vec<_>>(),
+        vec![0, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 0]
+    );
 
     // The world-rectangle variant: the same divider A in a world rectangle at 0.5 m.
     let rect = Rect { x_min: 470.0, y_min: 285.0, x_max: 530.0, y_max: 315.0 };
-    let (world_gt, wgrid, centre) = rasterize_world_rect(&map, &rect, 0.5, &RasterOptions::default()).unwrap();
+    let (world_gt, wgrid, centre) =
+        rasterize_world_rect(&map, &rect, 0.5, &RasterOptions::default()).unwrap();
     assert_eq!((wgrid.rows(), wgrid.cols(), centre.x_m, centre.y_m), (60, 120, 500.0, 300.0));
     // World y = 303.075 → grid y 3.075 → row 36 (at 0.5 m).
     assert_eq!(world_gt.label_at(36, 60), Some(1));
@@ -132,8 +138,14 @@ fn write_dataset(root: &Path) {
     let lidar_cs = "cs_lidar";
     let cam_cs = "cs_cam";
     // LIDAR_TOP readings: s0, s1, k0 (sample A), s2, s3, k1 (sample B).
-    let lidar = [("s0", "A", false, 0), ("s1", "A", false, 50_000), ("k0", "A", true, 100_000),
-        ("s2", "B", false, 150_000), ("s3", "B", false, 200_000), ("k1", "B", true, 250_000)];
+    let lidar = [
+        ("s0", "A", false, 0),
+        ("s1", "A", false, 50_000),
+        ("k0", "A", true, 100_000),
+        ("s2", "B", false, 150_000),
+        ("s3", "B", false, 200_000),
+        ("k1", "B", true, 250_000),
+    ];
     let mut sample_data = Vec::new();
     let mut ego_pose = Vec::new();
     for (i, (tok, sample, key, t)) in lidar.iter().enumerate() {
@@ -170,38 +182,62 @@ fn write_dataset(root: &Path) {
             "rotation": [1.0, 0.0, 0.0, 0.0], "translation": [500.0 + t as f64 * 1e-5, 300.0, 0.0]}));
     }
     let tables = [
-        ("scene", json!([{"token": "sc", "name": "scene-0001", "description": "", "log_token": "lg",
-            "nbr_samples": 2, "first_sample_token": "A", "last_sample_token": "B"}])),
-        ("sample", json!([
+        (
+            "scene",
+            json!([{"token": "sc", "name": "scene-0001", "description": "", "log_token": "lg",
+            "nbr_samples": 2, "first_sample_token": "A", "last_sample_token": "B"}]),
+        ),
+        (
+            "sample",
+            json!([
             {"token": "A", "timestamp": 1_100_000, "scene_token": "sc", "prev": "", "next": "B"},
-            {"token": "B", "timestamp": 1_250_000, "scene_token": "sc", "prev": "A", "next": ""}])),
+            {"token": "B", "timestamp": 1_250_000, "scene_token": "sc", "prev": "A", "next": ""}]),
+        ),
         ("sample_data", Value::Array(sample_data)),
         ("ego_pose", Value::Array(ego_pose)),
-        ("calibrated_sensor", json!([
+        (
+            "calibrated_sensor",
+            json!([
             {"token": lidar_cs, "sensor_token": "sn_lidar", "translation": [0.9, 0.0, 1.8],
-             "rotation": [0.7071067811865476, 0.0, 0.0, -0.7071067811865476], "camera_intrinsic": []},
+             "rotation": [std::f64::consts::FRAC_1_SQRT_2, 0.0, 0.0, -std::f64::consts::FRAC_1_SQRT_2], "camera_intrinsic": []},
             {"token": cam_cs, "sensor_token": "sn_cam", "translation": [1.7, 0.0, 1.5],
              "rotation": [0.5, -0.5, 0.5, -0.5],
-             "camera_intrinsic": [[500.0, 0.0, 352.0], [0.0, 500.0, 128.0], [0.0, 0.0, 1.0]]}])),
-        ("sensor", json!([{"token": "sn_lidar", "channel": "LIDAR_TOP", "modality": "lidar"},
-            {"token": "sn_cam", "channel": "CAM_FRONT", "modality": "camera"}])),
-        ("log", json!([{"token": "lg", "logfile": "test", "vehicle": "v", "date_captured": "2024-01-01",
-            "location": "test-town"}])),
+             "camera_intrinsic": [[500.0, 0.0, 352.0], [0.0, 500.0, 128.0], [0.0, 0.0, 1.0]]}]),
+        ),
+        (
+            "sensor",
+            json!([{"token": "sn_lidar", "channel": "LIDAR_TOP", "modality": "lidar"},
+            {"token": "sn_cam", "channel": "CAM_FRONT", "modality": "camera"}]),
+        ),
+        (
+            "log",
+            json!([{"token": "lg", "logfile": "test", "vehicle": "v", "date_captured": "2024-01-01",
+            "location": "test-town"}]),
+        ),
         ("map", json!([{"token": "mp", "log_tokens": ["lg"], "category": "semantic_prior", "filename": ""}])),
-        ("sample_annotation", json!([
+        (
+            "sample_annotation",
+            json!([
             {"token": "an_car", "sample_token": "B", "instance_token": "in_car", "visibility_token": "4",
              "attribute_tokens": [], "translation": [512.5, 296.0, 0.8], "size": [2.0, 4.0, 1.6],
              "rotation": [1.0, 0.0, 0.0, 0.0], "prev": "", "next": "", "num_lidar_pts": 10, "num_radar_pts": 0},
             {"token": "an_ped", "sample_token": "B", "instance_token": "in_ped", "visibility_token": "4",
              "attribute_tokens": [], "translation": [505.0, 305.0, 0.8], "size": [0.6, 0.6, 1.7],
-             "rotation": [1.0, 0.0, 0.0, 0.0], "prev": "", "next": "", "num_lidar_pts": 3, "num_radar_pts": 0}])),
-        ("instance", json!([
+             "rotation": [1.0, 0.0, 0.0, 0.0], "prev": "", "next": "", "num_lidar_pts": 3, "num_radar_pts": 0}]),
+        ),
+        (
+            "instance",
+            json!([
             {"token": "in_car", "category_token": "ct_car", "nbr_annotations": 1,
              "first_annotation_token": "an_car", "last_annotation_token": "an_car"},
             {"token": "in_ped", "category_token": "ct_ped", "nbr_annotations": 1,
-             "first_annotation_token": "an_ped", "last_annotation_token": "an_ped"}])),
-        ("category", json!([{"token": "ct_car", "name": "vehicle.car", "description": ""},
-            {"token": "ct_ped", "name": "human.pedestrian.adult", "description": ""}])),
+             "first_annotation_token": "an_ped", "last_annotation_token": "an_ped"}]),
+        ),
+        (
+            "category",
+            json!([{"token": "ct_car", "name": "vehicle.car", "description": ""},
+            {"token": "ct_ped", "name": "human.pedestrian.adult", "description": ""}]),
+        ),
     ];
     for (name, value) in tables {
         write_json(&v.join(format!("{name}.json")), &value);
@@ -251,7 +287,11 @@ fn hand_made_dataset_loads_frames_sweeps_cameras_and_boxes() {
     assert_eq!(s.sweeps[1].points_in_sensor.points[0].x_m, 4.0);
     assert_eq!(s.sweeps[0].points_in_sensor.ring, vec![3, 7]);
     let gt = s.map.unwrap();
-    assert!(gt.count(MapClass::Divider) > 0 && gt.count(MapClass::Boundary) > 0 && gt.count(MapClass::PedCrossing) > 0);
+    assert!(
+        gt.count(MapClass::Divider) > 0
+            && gt.count(MapClass::Boundary) > 0
+            && gt.count(MapClass::PedCrossing) > 0
+    );
     // The car (4 m x 2 m at 0.25 m = 16 x 8 cells) is the only vehicle; the ego is at
     // world x 502.5 here, so the car centre sits at ego (10, -4).
     let veh = s.vehicles.unwrap();
@@ -284,7 +324,16 @@ fn dangling_token_names_file_record_and_token() {
     let mut sd: Value = serde_json::from_slice(&std::fs::read(&path).unwrap()).unwrap();
     sd[3]["ego_pose_token"] = json!("0123456789abcdef0123456789abcdef");
     write_json(&path, &sd);
-    expect_error(dir.path(), &["sample_data.json", "sample_data s2", "ego_pose_token", "0123456789abcdef0123456789abcdef", "ego_pose.json"]);
+    expect_error(
+        dir.path(),
+        &[
+            "sample_data.json",
+            "sample_data s2",
+            "ego_pose_token",
+            "0123456789abcdef0123456789abcdef",
+            "ego_pose.json",
+        ],
+    );
 
     // A broken prev link too.
     write_dataset(dir.path());

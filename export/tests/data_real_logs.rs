@@ -12,8 +12,12 @@ use lidar2map_export::data::av2::Av2Log;
 use lidar2map_export::data::geojson::read_polygons;
 use lidar2map_export::data::geometry::union_polygons;
 use lidar2map_export::data::preview::{render_bev, BevLayers};
-use lidar2map_export::data::rasterize::{rasterize_ego_patch, MapClass, MapGeometry, MapLabels, RasterOptions};
-use lidar2map_export::data::sample::{BoxRecord, LidarSweep, SampleOptions, SweepFormat, SweepRecord, TrainingSample};
+use lidar2map_export::data::rasterize::{
+    rasterize_ego_patch, MapClass, MapGeometry, MapLabels, RasterOptions,
+};
+use lidar2map_export::data::sample::{
+    BoxRecord, LidarSweep, SampleOptions, SweepFormat, SweepRecord, TrainingSample,
+};
 use lidar2map_export::data::vehicle_gt::rasterize_vehicles;
 use serde_json::Value;
 
@@ -48,7 +52,8 @@ fn points_in_ego(sweep: &LidarSweep) -> Vec<Point> {
         .points
         .iter()
         .map(|p| {
-            let q = sweep.ego_from_sensor.transform_point([f64::from(p.x_m), f64::from(p.y_m), f64::from(p.z_m)]);
+            let q =
+                sweep.ego_from_sensor.transform_point([f64::from(p.x_m), f64::from(p.y_m), f64::from(p.z_m)]);
             Point { x_m: q[0] as f32, y_m: q[1] as f32, z_m: q[2] as f32, ..*p }
         })
         .collect()
@@ -101,7 +106,8 @@ fn nuscenes_sample_sweep_loads_and_boundary_around_ego_is_plausible() {
     let in_grid = pts.iter().filter(|p| grid.cell_of(p.x_m, p.y_m, p.z_m).is_some()).count();
     assert!(in_grid > 15_000, "{in_grid} points in the 60 m x 30 m grid");
     // Ground returns near the ego lie about 1.8 m below the sensor, at ego z ≈ 0.
-    let mut near_z: Vec<f32> = pts.iter().filter(|p| p.x_m.hypot(p.y_m) < 8.0 && p.x_m.hypot(p.y_m) > 3.0).map(|p| p.z_m).collect();
+    let mut near_z: Vec<f32> =
+        pts.iter().filter(|p| p.x_m.hypot(p.y_m) < 8.0 && p.x_m.hypot(p.y_m) > 3.0).map(|p| p.z_m).collect();
     near_z.sort_by(f32::total_cmp);
     let median = near_z[near_z.len() / 2];
     assert!(median.abs() < 0.4, "median ego z of near returns {median}");
@@ -152,7 +158,7 @@ fn nuscenes_sample_sweep_loads_and_boundary_around_ego_is_plausible() {
         })
         .collect();
     let vehicles = rasterize_vehicles(&boxes, &world_from_ego, &grid).unwrap();
-    assert!(vehicles.iter().any(|&v| v == 1));
+    assert!(vehicles.contains(&1));
 
     let pic = render_bev(
         &BevLayers {
@@ -200,7 +206,8 @@ fn av2_log_poses_map_and_ground_truth_for_both_sweeps() {
         let s = TrainingSample::load(frame, Some(&map), &opts).unwrap();
         assert_eq!(s.sweeps[0].points_in_sensor.len(), [99_229, 99_466][k]);
         let gt = s.map.as_ref().unwrap();
-        let (div, ped, bnd) = (gt.count(MapClass::Divider), gt.count(MapClass::PedCrossing), gt.count(MapClass::Boundary));
+        let (div, ped, bnd) =
+            (gt.count(MapClass::Divider), gt.count(MapClass::PedCrossing), gt.count(MapClass::Boundary));
         println!("AV2 sweep {k}: divider {div}, ped_crossing {ped}, boundary {bnd} cells");
         assert!(div > 500 && bnd > 500, "dividers {div}, boundaries {bnd}");
         let (r0, c0) = grid.cell_of(0.0, 0.0, 0.0).unwrap();

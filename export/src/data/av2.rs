@@ -81,19 +81,28 @@ impl Feather {
                 };
             }
             match col.data_type() {
-                DataType::Float16 => out.extend(col.as_primitive::<Float16Type>().values().iter().map(|v| v.to_f64())),
+                DataType::Float16 => {
+                    out.extend(col.as_primitive::<Float16Type>().values().iter().map(|v| v.to_f64()))
+                }
                 DataType::Float32 => push!(Float32Type),
                 DataType::Float64 => push!(Float64Type),
                 DataType::Int8 => push!(Int8Type),
                 DataType::Int16 => push!(Int16Type),
                 DataType::Int32 => push!(Int32Type),
-                DataType::Int64 => out.extend(col.as_primitive::<Int64Type>().values().iter().map(|v| *v as f64)),
+                DataType::Int64 => {
+                    out.extend(col.as_primitive::<Int64Type>().values().iter().map(|v| *v as f64))
+                }
                 DataType::UInt8 => push!(UInt8Type),
                 DataType::UInt16 => push!(UInt16Type),
                 DataType::UInt32 => push!(UInt32Type),
-                DataType::UInt64 => out.extend(col.as_primitive::<UInt64Type>().values().iter().map(|v| *v as f64)),
+                DataType::UInt64 => {
+                    out.extend(col.as_primitive::<UInt64Type>().values().iter().map(|v| *v as f64))
+                }
                 other => {
-                    return Err(Error::format(&self.path, format!("column {name:?}: expected a number, found {other}")))
+                    return Err(Error::format(
+                        &self.path,
+                        format!("column {name:?}: expected a number, found {other}"),
+                    ))
                 }
             }
         }
@@ -106,12 +115,20 @@ impl Feather {
         for col in self.columns(name)? {
             match col.data_type() {
                 DataType::Int64 => out.extend(col.as_primitive::<Int64Type>().values().iter().copied()),
-                DataType::UInt64 => {
-                    out.extend(col.as_primitive::<UInt64Type>().values().iter().map(|v| i64::try_from(*v).unwrap_or(i64::MAX)))
+                DataType::UInt64 => out.extend(
+                    col.as_primitive::<UInt64Type>()
+                        .values()
+                        .iter()
+                        .map(|v| i64::try_from(*v).unwrap_or(i64::MAX)),
+                ),
+                DataType::Int32 => {
+                    out.extend(col.as_primitive::<Int32Type>().values().iter().map(|v| i64::from(*v)))
                 }
-                DataType::Int32 => out.extend(col.as_primitive::<Int32Type>().values().iter().map(|v| i64::from(*v))),
                 other => {
-                    return Err(Error::format(&self.path, format!("column {name:?}: expected int64, found {other}")))
+                    return Err(Error::format(
+                        &self.path,
+                        format!("column {name:?}: expected int64, found {other}"),
+                    ))
                 }
             }
         }
@@ -133,11 +150,17 @@ impl Feather {
                     keys.iter().map(|&k| if k < strs.len() { Some(strs.value(k)) } else { None }).collect()
                 }
                 other => {
-                    return Err(Error::format(&self.path, format!("column {name:?}: expected a string, found {other}")))
+                    return Err(Error::format(
+                        &self.path,
+                        format!("column {name:?}: expected a string, found {other}"),
+                    ))
                 }
             };
             for v in values {
-                out.push(v.ok_or_else(|| Error::format(&self.path, format!("column {name:?} has null values")))?.to_string());
+                out.push(
+                    v.ok_or_else(|| Error::format(&self.path, format!("column {name:?} has null values")))?
+                        .to_string(),
+                );
             }
         }
         Ok(out)
@@ -234,17 +257,22 @@ impl Av2Log {
         }
 
         let ext_file = Feather::read(&dir.join("calibration").join("egovehicle_SE3_sensor.feather"))?;
-        let extrinsics: BTreeMap<String, Pose> = ext_file.strings("sensor_name")?.into_iter().zip(ext_file.poses()?).collect();
+        let extrinsics: BTreeMap<String, Pose> =
+            ext_file.strings("sensor_name")?.into_iter().zip(ext_file.poses()?).collect();
         let intr_path = dir.join("calibration").join("intrinsics.feather");
         let mut cameras = Vec::new();
         if intr_path.is_file() {
             let f = Feather::read(&intr_path)?;
             let names = f.strings("sensor_name")?;
-            let [fx, fy, cx, cy, w, h] = ["fx_px", "fy_px", "cx_px", "cy_px", "width_px", "height_px"].map(|c| f.f64s(c));
+            let [fx, fy, cx, cy, w, h] =
+                ["fx_px", "fy_px", "cx_px", "cy_px", "width_px", "height_px"].map(|c| f.f64s(c));
             let (fx, fy, cx, cy, w, h) = (fx?, fy?, cx?, cy?, w?, h?);
             for (i, name) in names.into_iter().enumerate() {
                 let ego_from_camera = *extrinsics.get(&name).ok_or_else(|| {
-                    Error::format(&intr_path, format!("camera {name}: no extrinsics in egovehicle_SE3_sensor.feather"))
+                    Error::format(
+                        &intr_path,
+                        format!("camera {name}: no extrinsics in egovehicle_SE3_sensor.feather"),
+                    )
                 })?;
                 cameras.push(Av2Camera {
                     name,
@@ -261,7 +289,9 @@ impl Av2Log {
             .map_err(|e| Error::io(&map_dir, e))?
             .filter_map(|e| e.ok().map(|e| e.path()))
             .find(|p| {
-                p.file_name().and_then(|n| n.to_str()).is_some_and(|n| n.starts_with("log_map_archive_") && n.ends_with(".json"))
+                p.file_name()
+                    .and_then(|n| n.to_str())
+                    .is_some_and(|n| n.starts_with("log_map_archive_") && n.ends_with(".json"))
             })
             .ok_or_else(|| Error::format(&map_dir, "no log_map_archive_*.json vector map"))?;
         // log_map_archive_<log id>____<CITY>_city_<n>.json
@@ -340,7 +370,9 @@ impl Av2Log {
                 continue;
             }
             let images = sorted_files(&dir, "jpg")?;
-            let Some((t, path)) = images.into_iter().min_by_key(|(t, _)| (*t - timestamp_ns).abs()) else { continue };
+            let Some((t, path)) = images.into_iter().min_by_key(|(t, _)| (*t - timestamp_ns).abs()) else {
+                continue;
+            };
             out.push(CameraRecord {
                 channel: cam.name.clone(),
                 path,
@@ -446,8 +478,8 @@ fn is_divider_mark(mark: &str, has_neighbour: bool) -> bool {
 /// Reads an Argoverse 2 vector map (`log_map_archive_*.json`) onto the three classes.
 pub fn read_av2_map(path: &Path) -> Result<MapGeometry> {
     let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
-    let map: Av2Map =
-        serde_json::from_slice(&bytes).map_err(|e| Error::format(path, format!("not an AV2 vector map: {e}")))?;
+    let map: Av2Map = serde_json::from_slice(&bytes)
+        .map_err(|e| Error::format(path, format!("not an AV2 vector map: {e}")))?;
     let mut geometry = MapGeometry::default();
     for (id, lane) in &map.lane_segments {
         for (side, line, mark, neighbour) in [
@@ -457,7 +489,10 @@ pub fn read_av2_map(path: &Path) -> Result<MapGeometry> {
             if line.len() < 2 {
                 return Err(Error::format(
                     path,
-                    format!("lane_segments {id}: {side}_lane_boundary has {} points, expected >= 2", line.len()),
+                    format!(
+                        "lane_segments {id}: {side}_lane_boundary has {} points, expected >= 2",
+                        line.len()
+                    ),
                 ));
             }
             if is_divider_mark(mark, neighbour.is_some()) {
@@ -468,7 +503,10 @@ pub fn read_av2_map(path: &Path) -> Result<MapGeometry> {
     for (id, c) in &map.pedestrian_crossings {
         for (name, edge) in [("edge1", &c.edge1), ("edge2", &c.edge2)] {
             if edge.len() < 2 {
-                return Err(Error::format(path, format!("pedestrian_crossings {id}: {name} has {} points", edge.len())));
+                return Err(Error::format(
+                    path,
+                    format!("pedestrian_crossings {id}: {name} has {} points", edge.len()),
+                ));
             }
             geometry.ped_crossing_lines.push(xy(edge) as Polyline);
         }
@@ -477,7 +515,10 @@ pub fn read_av2_map(path: &Path) -> Result<MapGeometry> {
         let mut exterior = xy(&a.area_boundary);
         drop_closing_vertex(&mut exterior);
         if exterior.len() < 3 {
-            return Err(Error::format(path, format!("drivable_areas {id}: area_boundary has {} points", exterior.len())));
+            return Err(Error::format(
+                path,
+                format!("drivable_areas {id}: area_boundary has {} points", exterior.len()),
+            ));
         }
         geometry.boundary_areas.push(Polygon { exterior, holes: Vec::new() });
     }
@@ -495,7 +536,13 @@ pub(crate) fn read_av2_lidar_until_sdk_merge(path: &Path) -> Result<PointCloud> 
     let (x, y, z, i) = (x?, y?, z?, i?);
     let ring = f.f64s("laser_number").map(|r| r.into_iter().map(|v| v as u16).collect()).unwrap_or_default();
     let points = (0..x.len())
-        .map(|k| Point { x_m: x[k] as f32, y_m: y[k] as f32, z_m: z[k] as f32, intensity: i[k] as f32, time_lag_s: 0.0 })
+        .map(|k| Point {
+            x_m: x[k] as f32,
+            y_m: y[k] as f32,
+            z_m: z[k] as f32,
+            intensity: i[k] as f32,
+            time_lag_s: 0.0,
+        })
         .collect();
     Ok(PointCloud { points, ring })
 }

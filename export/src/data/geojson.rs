@@ -10,7 +10,8 @@ use super::geometry::{Point2, Polygon};
 use super::map_expansion::drop_closing_vertex;
 
 fn ring(path: &Path, at: &str, v: &Value) -> Result<Vec<Point2>> {
-    let arr = v.as_array().ok_or_else(|| Error::format(path, format!("{at}: expected an array of positions")))?;
+    let arr =
+        v.as_array().ok_or_else(|| Error::format(path, format!("{at}: expected an array of positions")))?;
     let mut out = Vec::with_capacity(arr.len());
     for (i, pos) in arr.iter().enumerate() {
         let xy = pos.as_array().filter(|a| a.len() >= 2);
@@ -25,7 +26,8 @@ fn ring(path: &Path, at: &str, v: &Value) -> Result<Vec<Point2>> {
 }
 
 fn polygon(path: &Path, at: &str, v: &Value) -> Result<Polygon> {
-    let rings = v.as_array().ok_or_else(|| Error::format(path, format!("{at}: expected an array of rings")))?;
+    let rings =
+        v.as_array().ok_or_else(|| Error::format(path, format!("{at}: expected an array of rings")))?;
     let mut it = rings.iter().enumerate();
     let exterior = match it.next() {
         Some((_, r)) => ring(path, &format!("{at}[0]"), r)?,
@@ -39,8 +41,10 @@ fn polygon(path: &Path, at: &str, v: &Value) -> Result<Polygon> {
 /// `Feature` holding one).
 pub fn read_polygons(path: &Path) -> Result<Vec<Polygon>> {
     let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
-    let doc: Value = serde_json::from_slice(&bytes).map_err(|e| Error::format(path, format!("not JSON: {e}")))?;
-    let geometry = if doc.get("type").and_then(Value::as_str) == Some("Feature") { &doc["geometry"] } else { &doc };
+    let doc: Value =
+        serde_json::from_slice(&bytes).map_err(|e| Error::format(path, format!("not JSON: {e}")))?;
+    let geometry =
+        if doc.get("type").and_then(Value::as_str) == Some("Feature") { &doc["geometry"] } else { &doc };
     let kind = geometry.get("type").and_then(Value::as_str).unwrap_or("");
     let coords = &geometry["coordinates"];
     match kind {

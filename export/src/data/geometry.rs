@@ -53,7 +53,10 @@ impl Rect {
 
     /// Whether two rectangles overlap (borders touching counts).
     pub fn intersects(&self, other: &Rect) -> bool {
-        self.x_min <= other.x_max && other.x_min <= self.x_max && self.y_min <= other.y_max && other.y_min <= self.y_max
+        self.x_min <= other.x_max
+            && other.x_min <= self.x_max
+            && self.y_min <= other.y_max
+            && other.y_min <= self.y_max
     }
 
     /// The bounding box of a set of points, or `None` for an empty set.
@@ -253,7 +256,7 @@ pub fn polyline_length(line: &[Point2]) -> f64 {
 pub fn resample_polyline(line: &[Point2], step_m: f64) -> Polyline {
     let total = polyline_length(line);
     let mut out = Vec::new();
-    if line.is_empty() || !(step_m > 0.0) || !total.is_finite() {
+    if line.is_empty() || step_m.is_nan() || step_m <= 0.0 || !total.is_finite() {
         return out;
     }
     let count = (total / step_m).ceil() as usize;
@@ -338,7 +341,10 @@ mod tests {
         // A line that crosses the rectangle twice.
         let line = vec![[-5.0, 5.0], [5.0, 5.0], [5.0, 15.0], [8.0, 15.0], [8.0, 5.0], [15.0, 5.0]];
         let pieces = clip_polyline(&line, &rect, false);
-        assert_eq!(pieces, vec![vec![[0.0, 5.0], [5.0, 5.0], [5.0, 10.0]], vec![[8.0, 10.0], [8.0, 5.0], [10.0, 5.0]]]);
+        assert_eq!(
+            pieces,
+            vec![vec![[0.0, 5.0], [5.0, 5.0], [5.0, 10.0]], vec![[8.0, 10.0], [8.0, 5.0], [10.0, 5.0]]]
+        );
         // A ring starting inside, leaving through the top: one merged piece.
         let ring = vec![[5.0, 5.0], [5.0, 20.0], [6.0, 20.0], [6.0, 5.0]];
         let pieces = clip_polyline(&ring, &rect, true);
@@ -360,7 +366,8 @@ mod tests {
         assert!(areas.iter().any(|a| (a - 6.0).abs() < 1e-6), "{areas:?}");
         assert!(areas.iter().all(|a| *a > 0.0));
         // A ring of four squares around a hole.
-        let ring = [square(0.0, 0.0, 3.0), square(3.0, 0.0, 3.0), square(3.0, 3.0, 3.0), square(0.0, 3.0, 3.0)];
+        let ring =
+            [square(0.0, 0.0, 3.0), square(3.0, 0.0, 3.0), square(3.0, 3.0, 3.0), square(0.0, 3.0, 3.0)];
         let mut holed = ring.to_vec();
         holed[0].holes.push(vec![[1.0, 1.0], [2.0, 1.0], [2.0, 2.0], [1.0, 2.0]]);
         let u = union_polygons(&holed);

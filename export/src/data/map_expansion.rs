@@ -117,7 +117,10 @@ impl<'a> Resolver<'a> {
 
     fn polygon(&self, layer: &str, record: &str, token: &str) -> Result<Polygon> {
         let raw = self.polygons.get(token).ok_or_else(|| {
-            Error::format(self.path, format!("{layer} {record}: polygon_token {token}: no polygon with this token"))
+            Error::format(
+                self.path,
+                format!("{layer} {record}: polygon_token {token}: no polygon with this token"),
+            )
         })?;
         let owner = format!("polygon {} (of {layer} {record})", raw.token);
         let mut exterior = self.nodes_of(&owner, "exterior_node_tokens", &raw.exterior_node_tokens)?;
@@ -127,7 +130,8 @@ impl<'a> Resolver<'a> {
             .iter()
             .enumerate()
             .map(|(h, hole)| {
-                let mut ring = self.nodes_of(&owner, &format!("holes[{h}].node_tokens"), &hole.node_tokens)?;
+                let mut ring =
+                    self.nodes_of(&owner, &format!("holes[{h}].node_tokens"), &hole.node_tokens)?;
                 drop_closing_vertex(&mut ring);
                 Ok(ring)
             })
@@ -170,7 +174,10 @@ impl MapExpansion {
         };
         for n in &raw.node {
             if !(n.x.is_finite() && n.y.is_finite()) {
-                return Err(Error::format(path, format!("node {}: x/y must be finite, found ({}, {})", n.token, n.x, n.y)));
+                return Err(Error::format(
+                    path,
+                    format!("node {}: x/y must be finite, found ({}, {})", n.token, n.x, n.y),
+                ));
             }
         }
         let polygons = |layer: &str, records: &[PolygonRecord]| -> Result<Vec<Polygon>> {
@@ -203,7 +210,11 @@ impl MapExpansion {
     pub fn to_map_geometry(&self) -> MapGeometry {
         MapGeometry {
             dividers: self.road_dividers.iter().chain(&self.lane_dividers).cloned().collect(),
-            ped_crossing_lines: self.ped_crossings.iter().flat_map(|p| two_longest_edges(&p.exterior)).collect(),
+            ped_crossing_lines: self
+                .ped_crossings
+                .iter()
+                .flat_map(|p| two_longest_edges(&p.exterior))
+                .collect(),
             boundary_areas: self.road_segments.iter().chain(&self.lanes).cloned().collect(),
         }
     }

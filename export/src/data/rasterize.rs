@@ -156,13 +156,14 @@ fn grid_rect(grid: &GridSpec) -> Rect {
 /// The world-frame bounding box of the grid placed at `world_from_ego`.
 fn world_bounds(grid: &GridSpec, world_from_ego: &BevPose) -> Rect {
     let r = grid_rect(grid);
-    let corners: Vec<Point2> = [[r.x_min, r.y_min], [r.x_max, r.y_min], [r.x_max, r.y_max], [r.x_min, r.y_max]]
-        .iter()
-        .map(|c| {
-            let (x, y) = world_from_ego.ego_to_world(c[0], c[1]);
-            [x, y]
-        })
-        .collect();
+    let corners: Vec<Point2> =
+        [[r.x_min, r.y_min], [r.x_max, r.y_min], [r.x_max, r.y_max], [r.x_min, r.y_max]]
+            .iter()
+            .map(|c| {
+                let (x, y) = world_from_ego.ego_to_world(c[0], c[1]);
+                [x, y]
+            })
+            .collect();
     Rect::bounding(&corners).unwrap_or(r)
 }
 
@@ -175,7 +176,10 @@ fn check_options(grid: &GridSpec, opts: &RasterOptions) -> Result<()> {
         )));
     }
     if !(opts.sample_step_m > 0.0 && opts.sample_step_m.is_finite()) {
-        return Err(Error::InvalidArgument(format!("raster sample_step_m must be > 0, found {}", opts.sample_step_m)));
+        return Err(Error::InvalidArgument(format!(
+            "raster sample_step_m must be > 0, found {}",
+            opts.sample_step_m
+        )));
     }
     if !(opts.boundary_margin_m >= 0.0 && opts.boundary_margin_m.is_finite()) {
         return Err(Error::InvalidArgument(format!(
@@ -353,7 +357,9 @@ pub fn world_rect_grid(rect: &Rect, resolution_m: f32) -> Result<(GridSpec, BevP
     }
     let (cols, rows) = ((w / res).ceil(), (h / res).ceil());
     if cols * rows > 400e6 {
-        return Err(Error::InvalidArgument(format!("world rectangle {rect:?} at {resolution_m} m is too large")));
+        return Err(Error::InvalidArgument(format!(
+            "world rectangle {rect:?} at {resolution_m} m is too large"
+        )));
     }
     let (half_w, half_h) = ((cols * res / 2.0) as f32, (rows * res / 2.0) as f32);
     let grid = GridSpec {
@@ -365,7 +371,8 @@ pub fn world_rect_grid(rect: &Rect, resolution_m: f32) -> Result<(GridSpec, BevP
         z_max_m: 10.0,
         resolution_m,
     };
-    let centre = BevPose { x_m: 0.5 * (rect.x_min + rect.x_max), y_m: 0.5 * (rect.y_min + rect.y_max), yaw_rad: 0.0 };
+    let centre =
+        BevPose { x_m: 0.5 * (rect.x_min + rect.x_max), y_m: 0.5 * (rect.y_min + rect.y_max), yaw_rad: 0.0 };
     Ok((grid, centre))
 }
 

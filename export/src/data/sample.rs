@@ -126,7 +126,9 @@ impl SweepRecord {
     /// Reads the sweep's points.
     pub fn load(&self) -> Result<LidarSweep> {
         let points_in_sensor = match self.format {
-            SweepFormat::NuScenesBin => super::nuscenes::loader::read_nuscenes_bin_until_sdk_merge(&self.path)?,
+            SweepFormat::NuScenesBin => {
+                super::nuscenes::loader::read_nuscenes_bin_until_sdk_merge(&self.path)?
+            }
             SweepFormat::Av2Feather => super::av2::read_av2_lidar_until_sdk_merge(&self.path)?,
         };
         Ok(LidarSweep {
@@ -183,12 +185,18 @@ impl TrainingSample {
         map: Option<&super::rasterize::MapGeometry>,
         opts: &SampleOptions,
     ) -> Result<TrainingSample> {
-        let sweeps =
-            if opts.load_points { frame.sweeps.iter().map(SweepRecord::load).collect::<Result<Vec<_>>>()? } else { Vec::new() };
+        let sweeps = if opts.load_points {
+            frame.sweeps.iter().map(SweepRecord::load).collect::<Result<Vec<_>>>()?
+        } else {
+            Vec::new()
+        };
         let map_labels = match (&opts.map_grid, map) {
-            (Some(grid), Some(map)) => {
-                Some(super::rasterize::rasterize_ego_patch(map, &frame.world_from_ego.to_bev(), grid, &opts.raster)?)
-            }
+            (Some(grid), Some(map)) => Some(super::rasterize::rasterize_ego_patch(
+                map,
+                &frame.world_from_ego.to_bev(),
+                grid,
+                &opts.raster,
+            )?),
             (Some(_), None) => {
                 return Err(lidar2map::Error::InvalidArgument(format!(
                     "frame {} of scene {}: map ground truth requested but no map for location {:?}",
@@ -198,7 +206,9 @@ impl TrainingSample {
             (None, _) => None,
         };
         let vehicles = match &opts.vehicle_grid {
-            Some(grid) => Some(super::vehicle_gt::rasterize_vehicles(&frame.boxes, &frame.world_from_ego, grid)?),
+            Some(grid) => {
+                Some(super::vehicle_gt::rasterize_vehicles(&frame.boxes, &frame.world_from_ego, grid)?)
+            }
             None => None,
         };
         Ok(TrainingSample { frame: frame.clone(), sweeps, map: map_labels, vehicles })

@@ -54,7 +54,11 @@ pub fn split_by_hash(scenes: &[String], val_fraction: f64) -> Result<SceneSplit>
     }
     let mut split = SceneSplit::default();
     for (s, v) in scenes.iter().zip(val) {
-        if v { split.val.push(s.clone()) } else { split.train.push(s.clone()) }
+        if v {
+            split.val.push(s.clone())
+        } else {
+            split.train.push(s.clone())
+        }
     }
     Ok(split)
 }
@@ -64,8 +68,9 @@ pub fn split_by_hash(scenes: &[String], val_fraction: f64) -> Result<SceneSplit>
 /// the file does not list are left out). A scene listed in both parts is an error.
 pub fn split_from_file(path: &Path, scenes: &[String]) -> Result<SceneSplit> {
     let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
-    let file: SplitsFile = serde_json::from_slice(&bytes)
-        .map_err(|e| Error::format(path, format!("expected {{\"train\": [names], \"val\": [names]}}: {e}")))?;
+    let file: SplitsFile = serde_json::from_slice(&bytes).map_err(|e| {
+        Error::format(path, format!("expected {{\"train\": [names], \"val\": [names]}}: {e}"))
+    })?;
     let train: HashSet<&str> = file.train.iter().map(String::as_str).collect();
     let val: HashSet<&str> = file.val.iter().map(String::as_str).collect();
     if let Some(both) = train.intersection(&val).next() {

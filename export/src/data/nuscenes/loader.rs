@@ -97,17 +97,19 @@ impl NuScenesDataset {
     /// The map location of a scene (its log's `location`).
     pub fn scene_location(&self, scene_name: &str) -> Result<String> {
         let scene = self.scene_by_name(scene_name)?;
-        let log = self.tables.log.resolve(&scene.log_token, &self.tables.scene.path, &format!("scene {}", scene.token), "log_token")?;
+        let log = self.tables.log.resolve(
+            &scene.log_token,
+            &self.tables.scene.path,
+            &format!("scene {}", scene.token),
+            "log_token",
+        )?;
         Ok(log.location.clone())
     }
 
     fn scene_by_name(&self, name: &str) -> Result<&super::tables::Scene> {
-        self.tables
-            .scene
-            .rows
-            .iter()
-            .find(|s| s.name == name)
-            .ok_or_else(|| Error::InvalidArgument(format!("{}: no scene named {name:?}", self.tables.scene.path.display())))
+        self.tables.scene.rows.iter().find(|s| s.name == name).ok_or_else(|| {
+            Error::InvalidArgument(format!("{}: no scene named {name:?}", self.tables.scene.path.display()))
+        })
     }
 
     /// The keyframe sample tokens of a scene in time order (following `sample.next`).
@@ -118,13 +120,19 @@ impl NuScenesDataset {
         let mut token = scene.first_sample_token.clone();
         while !token.is_empty() {
             if out.len() > t.sample.rows.len() {
-                return Err(Error::format(&t.sample.path, format!("scene {}: sample.next chain loops", scene.name)));
+                return Err(Error::format(
+                    &t.sample.path,
+                    format!("scene {}: sample.next chain loops", scene.name),
+                ));
             }
             let s = t.sample.resolve(&token, &t.sample.path, &format!("scene {}", scene.name), "next")?;
             if s.scene_token != scene.token {
                 return Err(Error::format(
                     &t.sample.path,
-                    format!("sample {}: reached from scene {} but scene_token is {}", s.token, scene.name, s.scene_token),
+                    format!(
+                        "sample {}: reached from scene {} but scene_token is {}",
+                        s.token, scene.name, s.scene_token
+                    ),
                 ));
             }
             out.push(s.token.clone());
@@ -152,12 +160,20 @@ impl NuScenesDataset {
 
     fn ego_pose_of(&self, d: &SampleData) -> Result<Pose> {
         let t = &self.tables;
-        let pose = t.ego_pose.resolve(&d.ego_pose_token, &t.sample_data.path, &format!("sample_data {}", d.token), "ego_pose_token")?;
+        let pose = t.ego_pose.resolve(
+            &d.ego_pose_token,
+            &t.sample_data.path,
+            &format!("sample_data {}", d.token),
+            "ego_pose_token",
+        )?;
         Pose::from_translation_quaternion(pose.translation, pose.rotation)
             .map_err(|e| Error::format(&t.ego_pose.path, format!("ego_pose {}: {e}", pose.token)))
     }
 
-    fn calibration_of(&self, d: &SampleData) -> Result<(&super::tables::CalibratedSensor, &super::tables::Sensor, Pose)> {
+    fn calibration_of(
+        &self,
+        d: &SampleData,
+    ) -> Result<(&super::tables::CalibratedSensor, &super::tables::Sensor, Pose)> {
         let t = &self.tables;
         let cs = t.calibrated_sensor.resolve(
             &d.calibrated_sensor_token,
@@ -165,9 +181,15 @@ impl NuScenesDataset {
             &format!("sample_data {}", d.token),
             "calibrated_sensor_token",
         )?;
-        let sensor = t.sensor.resolve(&cs.sensor_token, &t.calibrated_sensor.path, &format!("calibrated_sensor {}", cs.token), "sensor_token")?;
-        let pose = Pose::from_translation_quaternion(cs.translation, cs.rotation)
-            .map_err(|e| Error::format(&t.calibrated_sensor.path, format!("calibrated_sensor {}: {e}", cs.token)))?;
+        let sensor = t.sensor.resolve(
+            &cs.sensor_token,
+            &t.calibrated_sensor.path,
+            &format!("calibrated_sensor {}", cs.token),
+            "sensor_token",
+        )?;
+        let pose = Pose::from_translation_quaternion(cs.translation, cs.rotation).map_err(|e| {
+            Error::format(&t.calibrated_sensor.path, format!("calibrated_sensor {}: {e}", cs.token))
+        })?;
         Ok((cs, sensor, pose))
     }
 
@@ -175,11 +197,20 @@ impl NuScenesDataset {
     pub fn frame(&self, sample_token: &str) -> Result<FrameRecord> {
         let t = &self.tables;
         let si = t.sample.index_of(sample_token).ok_or_else(|| {
-            Error::InvalidArgument(format!("{}: no sample with token {sample_token}", t.sample.path.display()))
+            Error::InvalidArgument(format!(
+                "{}: no sample with token {sample_token}",
+                t.sample.path.display()
+            ))
         })?;
         let sample = &t.sample.rows[si];
-        let scene = t.scene.resolve(&sample.scene_token, &t.sample.path, &format!("sample {}", sample.token), "scene_token")?;
-        let log = t.log.resolve(&scene.log_token, &t.scene.path, &format!("scene {}", scene.token), "log_token")?;
+        let scene = t.scene.resolve(
+            &sample.scene_token,
+            &t.sample.path,
+            &format!("sample {}", sample.token),
+            "scene_token",
+        )?;
+        let log =
+            t.log.resolve(&scene.log_token, &t.scene.path, &format!("scene {}", scene.token), "log_token")?;
 
         let mut lidar_key: Option<&SampleData> = None;
         let mut cameras = Vec::new();
@@ -193,7 +224,10 @@ impl NuScenesDataset {
                 if k.len() != 3 || k.iter().any(|row| row.len() != 3) {
                     return Err(Error::format(
                         &t.calibrated_sensor.path,
-                        format!("calibrated_sensor {}: camera_intrinsic: expected 3 x 3, found {k:?}", cs.token),
+                        format!(
+                            "calibrated_sensor {}: camera_intrinsic: expected 3 x 3, found {k:?}",
+                            cs.token
+                        ),
                     ));
                 }
                 let intrinsics = [0, 1, 2].map(|r| [k[r][0], k[r][1], k[r][2]]);
@@ -213,7 +247,10 @@ impl NuScenesDataset {
         let lidar_key = lidar_key.ok_or_else(|| {
             Error::format(
                 &t.sample_data.path,
-                format!("sample {}: no keyframe sample_data of channel {}", sample.token, self.options.lidar_channel),
+                format!(
+                    "sample {}: no keyframe sample_data of channel {}",
+                    sample.token, self.options.lidar_channel
+                ),
             )
         })?;
 
@@ -232,15 +269,26 @@ impl NuScenesDataset {
                 timestamp_s: us_to_s(d.timestamp),
                 is_key_frame: d.is_key_frame && d.token == lidar_key.token,
             });
-            current = t.sample_data.resolve_link(&d.prev, &t.sample_data.path, &format!("sample_data {}", d.token), "prev")?;
+            current = t.sample_data.resolve_link(
+                &d.prev,
+                &t.sample_data.path,
+                &format!("sample_data {}", d.token),
+                "prev",
+            )?;
         }
 
         let mut boxes = Vec::new();
         for &ai in self.annotations.get(&si).map(Vec::as_slice).unwrap_or(&[]) {
             let a = &t.sample_annotation.rows[ai];
             let who = format!("sample_annotation {}", a.token);
-            let inst = t.instance.resolve(&a.instance_token, &t.sample_annotation.path, &who, "instance_token")?;
-            let cat = t.category.resolve(&inst.category_token, &t.instance.path, &format!("instance {}", inst.token), "category_token")?;
+            let inst =
+                t.instance.resolve(&a.instance_token, &t.sample_annotation.path, &who, "instance_token")?;
+            let cat = t.category.resolve(
+                &inst.category_token,
+                &t.instance.path,
+                &format!("instance {}", inst.token),
+                "category_token",
+            )?;
             let world_from_box = Pose::from_translation_quaternion(a.translation, a.rotation)
                 .map_err(|e| Error::format(&t.sample_annotation.path, format!("{who}: {e}")))?;
             boxes.push(BoxRecord {
@@ -280,10 +328,16 @@ pub(crate) fn read_nuscenes_bin_until_sdk_merge(path: &Path) -> Result<PointClou
     if bytes.len() % 20 != 0 {
         return Err(Error::format(
             path,
-            format!("nuScenes .pcd.bin: length {} bytes is not a multiple of 20 (5 x f32 per point)", bytes.len()),
+            format!(
+                "nuScenes .pcd.bin: length {} bytes is not a multiple of 20 (5 x f32 per point)",
+                bytes.len()
+            ),
         ));
     }
-    let mut cloud = PointCloud { points: Vec::with_capacity(bytes.len() / 20), ring: Vec::with_capacity(bytes.len() / 20) };
+    let mut cloud = PointCloud {
+        points: Vec::with_capacity(bytes.len() / 20),
+        ring: Vec::with_capacity(bytes.len() / 20),
+    };
     for rec in bytes.chunks_exact(20) {
         let f = |i: usize| f32::from_le_bytes([rec[4 * i], rec[4 * i + 1], rec[4 * i + 2], rec[4 * i + 3]]);
         cloud.points.push(Point { x_m: f(0), y_m: f(1), z_m: f(2), intensity: f(3), time_lag_s: 0.0 });

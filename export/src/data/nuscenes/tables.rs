@@ -250,7 +250,10 @@ impl<T: Record> Table<T> {
     pub fn read(dir: &Path) -> Result<Self> {
         let path = dir.join(format!("{}.json", T::TABLE));
         if !path.is_file() {
-            return Err(Error::format(&path, format!("missing table {}: expected the file {}", T::TABLE, path.display())));
+            return Err(Error::format(
+                &path,
+                format!("missing table {}: expected the file {}", T::TABLE, path.display()),
+            ));
         }
         let bytes = std::fs::read(&path).map_err(|e| Error::io(&path, e))?;
         let rows: Vec<T> = serde_json::from_slice(&bytes)
@@ -326,7 +329,10 @@ impl Tables {
     /// Reads every table of a version folder (`<dataroot>/v1.0-mini`) and checks references.
     pub fn read(version_dir: &Path) -> Result<Self> {
         if !version_dir.is_dir() {
-            return Err(Error::format(version_dir, "not a nuScenes version folder (expected a directory of tables)"));
+            return Err(Error::format(
+                version_dir,
+                "not a nuScenes version folder (expected a directory of tables)",
+            ));
         }
         let t = Tables {
             scene: Table::read(version_dir)?,
@@ -371,7 +377,12 @@ impl Tables {
         }
         let p = &self.calibrated_sensor.path;
         for c in &self.calibrated_sensor.rows {
-            self.sensor.resolve(&c.sensor_token, p, &format!("calibrated_sensor {}", c.token), "sensor_token")?;
+            self.sensor.resolve(
+                &c.sensor_token,
+                p,
+                &format!("calibrated_sensor {}", c.token),
+                "sensor_token",
+            )?;
         }
         let p = &self.map.path;
         for m in &self.map.rows {
@@ -389,7 +400,12 @@ impl Tables {
         }
         let p = &self.instance.path;
         for i in &self.instance.rows {
-            self.category.resolve(&i.category_token, p, &format!("instance {}", i.token), "category_token")?;
+            self.category.resolve(
+                &i.category_token,
+                p,
+                &format!("instance {}", i.token),
+                "category_token",
+            )?;
         }
         Ok(())
     }
