@@ -14,3 +14,4 @@ pub mod pose;
 
 pub use error::{Error, ErrorCode, Result};
 pub use grid::GridSpec;
+pub use points::{read_points, Point, PointCloud, PointFormat};

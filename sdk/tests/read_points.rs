@@ -144,9 +144,15 @@ fn bin_size_errors() {
     let e = parse_nuscenes_bin(&bytes[..bytes.len() - 7], "cut.pcd.bin").unwrap_err();
     assert_eq!(e.code(), ErrorCode::Format);
     let msg = e.to_string();
-    assert!(msg.contains("cut.pcd.bin") && msg.contains("693753 bytes") && msg.contains("20-byte record"), "{msg}");
+    assert!(
+        msg.contains("cut.pcd.bin") && msg.contains("693753 bytes") && msg.contains("20-byte record"),
+        "{msg}"
+    );
     let msg = parse_kitti_bin(&bytes[..50], "odd.bin").unwrap_err().to_string();
-    assert!(msg.contains("size 50 bytes") && msg.contains("16-byte record") && msg.contains("2 bytes left over"), "{msg}");
+    assert!(
+        msg.contains("size 50 bytes") && msg.contains("16-byte record") && msg.contains("2 bytes left over"),
+        "{msg}"
+    );
     // A ring that is not a laser index (e.g. a KITTI file read as nuScenes).
     let five: Vec<u8> = [1.0f32, 2.0, 3.0, 4.0, 2.5].iter().flat_map(|v| v.to_le_bytes()).collect();
     let msg = parse_nuscenes_bin(&five, "ring.pcd.bin").unwrap_err().to_string();
@@ -180,8 +186,14 @@ fn fifty_million_points_are_refused_before_reading() {
          HEIGHT 1\nPOINTS {n}\nDATA binary\n"
     );
     std::fs::write(&pcd, &header).unwrap();
-    std::fs::OpenOptions::new().write(true).open(&pcd).unwrap().set_len(header.len() as u64 + n * 16).unwrap();
-    for (path, format) in [(&nus, PointFormat::NuScenesBin), (&kitti, PointFormat::KittiBin), (&pcd, PointFormat::Pcd)]
+    std::fs::OpenOptions::new()
+        .write(true)
+        .open(&pcd)
+        .unwrap()
+        .set_len(header.len() as u64 + n * 16)
+        .unwrap();
+    for (path, format) in
+        [(&nus, PointFormat::NuScenesBin), (&kitti, PointFormat::KittiBin), (&pcd, PointFormat::Pcd)]
     {
         let e = read_points(path, format).unwrap_err();
         assert_eq!(e.code(), ErrorCode::TooLarge, "{e}");
@@ -204,11 +216,16 @@ fn xyzi_binary(points: &[[f32; 4]]) -> Vec<u8> {
 }
 
 fn sample_points(n: usize) -> Vec<[f32; 4]> {
-    (0..n).map(|i| [i as f32 * 0.5 - 3.0, (i % 7) as f32 - 2.25, -1.5 + i as f32 * 0.01, (i % 5) as f32]).collect()
+    (0..n)
+        .map(|i| [i as f32 * 0.5 - 3.0, (i % 7) as f32 - 2.25, -1.5 + i as f32 * 0.01, (i % 5) as f32])
+        .collect()
 }
 
 fn as_points(values: &[[f32; 4]]) -> Vec<Point> {
-    values.iter().map(|&[x_m, y_m, z_m, intensity]| Point { x_m, y_m, z_m, intensity, time_lag_s: 0.0 }).collect()
+    values
+        .iter()
+        .map(|&[x_m, y_m, z_m, intensity]| Point { x_m, y_m, z_m, intensity, time_lag_s: 0.0 })
+        .collect()
 }
 
 #[test]
@@ -235,9 +252,12 @@ fn pcd_header_that_lies_about_its_point_count() {
     }
     // ascii: too few lines and too many lines.
     let lines: String = values.iter().map(|v| format!("{} {} {} {}\n", v[0], v[1], v[2], v[3])).collect();
-    let msg = parse_pcd(format!("{}{lines}", xyzi_header(11, "ascii")).as_bytes(), "a.pcd").unwrap_err().to_string();
+    let msg = parse_pcd(format!("{}{lines}", xyzi_header(11, "ascii")).as_bytes(), "a.pcd")
+        .unwrap_err()
+        .to_string();
     assert!(msg.contains("POINTS is 11 but the data ends after 10 points"), "{msg}");
-    let msg = parse_pcd(format!("{}{lines}", xyzi_header(9, "ascii")).as_bytes(), "a.pcd").unwrap_err().to_string();
+    let msg =
+        parse_pcd(format!("{}{lines}", xyzi_header(9, "ascii")).as_bytes(), "a.pcd").unwrap_err().to_string();
     assert!(msg.contains("line 21: more point lines than the header's POINTS 9"), "{msg}");
     // WIDTH x HEIGHT must equal POINTS.
     let header = xyzi_header(10, "binary").replace("HEIGHT 1", "HEIGHT 2");
@@ -288,7 +308,10 @@ fn pcd_ascii_malformed_number_names_the_line() {
     assert_eq!(e.code(), ErrorCode::Format);
     // The header has 11 lines; the data lines are 12, 13 (blank), 14 and 15.
     let msg = e.to_string();
-    assert!(msg.contains("bad.pcd") && msg.contains("line 15, field 'y': cannot read '1O' as a number"), "{msg}");
+    assert!(
+        msg.contains("bad.pcd") && msg.contains("line 15, field 'y': cannot read '1O' as a number"),
+        "{msg}"
+    );
     let mut text = xyzi_header(1, "ascii");
     text.push_str("1 2 3\n");
     let msg = parse_pcd(text.as_bytes(), "short.pcd").unwrap_err().to_string();
@@ -335,7 +358,11 @@ fn mixed_pcd(n: usize) -> MixedPcd {
             column.extend(bytes);
             binary.extend(bytes);
         }
-        ascii.push_str(&format!("{rgb} {intensity} 171 205 239 {x} {ring} {y} {} {} 5\n", z.to_f32(), -(i as i32)));
+        ascii.push_str(&format!(
+            "{rgb} {intensity} 171 205 239 {x} {ring} {y} {} {} 5\n",
+            z.to_f32(),
+            -(i as i32)
+        ));
         expected.push(Point {
             x_m: x as f32,
             y_m: y,
@@ -402,7 +429,9 @@ fn pcd_encodings_and_field_types_agree() {
     compressed.extend((pcd.compressed_payload.len() as u32).to_le_bytes());
     compressed.extend(&packed);
 
-    for (label, bytes) in [("binary", binary.as_slice()), ("ascii", ascii.as_bytes()), ("compressed", &compressed)] {
+    for (label, bytes) in
+        [("binary", binary.as_slice()), ("ascii", ascii.as_bytes()), ("compressed", &compressed)]
+    {
         let cloud = parse_pcd(bytes, label).unwrap();
         assert_eq!(cloud.points, pcd.expected, "{label}");
     }
@@ -417,9 +446,15 @@ fn pcd_encodings_and_field_types_agree() {
     let at = bad.len() - packed.len() - 4;
     bad[at..at + 4].copy_from_slice(&1000u32.to_le_bytes());
     let msg = parse_pcd(&bad, "size.pcd").unwrap_err().to_string();
-    assert!(msg.contains(&format!("needs {} bytes uncompressed, the data says 1000", pcd.binary.len())), "{msg}");
+    assert!(
+        msg.contains(&format!("needs {} bytes uncompressed, the data says 1000", pcd.binary.len())),
+        "{msg}"
+    );
     let msg = parse_pcd(&compressed[..compressed.len() - 10], "cut.pcd").unwrap_err().to_string();
-    assert!(msg.contains(&format!("{} compressed bytes expected, found {}", packed.len(), packed.len() - 10)), "{msg}");
+    assert!(
+        msg.contains(&format!("{} compressed bytes expected, found {}", packed.len(), packed.len() - 10)),
+        "{msg}"
+    );
 }
 
 #[test]
@@ -468,7 +503,9 @@ mod av2 {
     #[test]
     fn real_sweeps_in_the_ego_frame() {
         let dir = data("av2-7fab2350/sensors/lidar");
-        for (file, expected) in [("315966265259836000.feather", 99_229), ("315966265360032000.feather", 99_466)] {
+        for (file, expected) in
+            [("315966265259836000.feather", 99_229), ("315966265360032000.feather", 99_466)]
+        {
             let path = dir.join(file);
             assert_eq!(PointFormat::from_path(&path).unwrap(), PointFormat::Av2Feather);
             let cloud = read_points(&path, PointFormat::Av2Feather).unwrap();
@@ -494,7 +531,8 @@ mod av2 {
         let fields: Vec<Field> =
             columns.iter().map(|(n, a)| Field::new(*n, a.data_type().clone(), a.null_count() > 0)).collect();
         let schema = Arc::new(Schema::new(fields));
-        let batch = RecordBatch::try_new(schema.clone(), columns.into_iter().map(|(_, a)| a).collect()).unwrap();
+        let batch =
+            RecordBatch::try_new(schema.clone(), columns.into_iter().map(|(_, a)| a).collect()).unwrap();
         let options = IpcWriteOptions::default().try_with_compression(compression).unwrap();
         let mut out = Vec::new();
         let mut writer = FileWriter::try_new_with_options(&mut out, &schema, options).unwrap();
@@ -521,7 +559,8 @@ mod av2 {
             ("intensity", intensity.clone()),
             ("laser_number", laser),
         ];
-        let expected = as_points(&[[1.5, 0.5, -0.25, 0.0], [-2.0, 4.0, 0.0, 17.0], [30.25, -7.75, 2.0, 255.0]]);
+        let expected =
+            as_points(&[[1.5, 0.5, -0.25, 0.0], [-2.0, 4.0, 0.0, 17.0], [30.25, -7.75, 2.0, 255.0]]);
         for compression in [None, Some(CompressionType::LZ4_FRAME)] {
             let cloud = parse_av2_feather(&feather(all.clone(), compression), "f32.feather").unwrap();
             assert_eq!(cloud.points, [expected.clone(), expected.clone()].concat(), "{compression:?}");
@@ -534,10 +573,15 @@ mod av2 {
         let no_x = feather(vec![("y", y.clone()), ("z", z.clone()), ("intensity", intensity.clone())], None);
         let e = parse_av2_feather(&no_x, "nox.feather").unwrap_err();
         assert_eq!(e.code(), ErrorCode::Format);
-        assert!(e.to_string().contains("missing column 'x'") && e.to_string().contains("y z intensity"), "{e}");
+        assert!(
+            e.to_string().contains("missing column 'x'") && e.to_string().contains("y z intensity"),
+            "{e}"
+        );
         let x_int: ArrayRef = Arc::new(Int32Array::from(vec![1, 2, 3]));
-        let wrong =
-            feather(vec![("x", x_int), ("y", y.clone()), ("z", z.clone()), ("intensity", intensity.clone())], None);
+        let wrong = feather(
+            vec![("x", x_int), ("y", y.clone()), ("z", z.clone()), ("intensity", intensity.clone())],
+            None,
+        );
         let msg = parse_av2_feather(&wrong, "t.feather").unwrap_err().to_string();
         assert!(msg.contains("column 'x': type Int32, expected Float16 or Float32"), "{msg}");
         let with_null: ArrayRef = Arc::new(Float32Array::from(vec![Some(1.0), None, Some(3.0)]));

@@ -55,7 +55,10 @@ fn decode<R: Read + Seek>(mut reader: R, len_bytes: u64, name: &Path) -> Result<
     let (schema, rows) = survey(&mut reader, len_bytes, name)?;
     let rows = check_point_count(rows, name, "the record batches' row counts")?;
 
-    let column = |column: &str, expected: &str, accepts: &dyn Fn(&DataType) -> bool| -> Result<Option<usize>> {
+    let column = |column: &str,
+                  expected: &str,
+                  accepts: &dyn Fn(&DataType) -> bool|
+     -> Result<Option<usize>> {
         match schema.index_of(column) {
             Err(_) => Ok(None),
             Ok(index) => {
@@ -88,7 +91,8 @@ fn decode<R: Read + Seek>(mut reader: R, len_bytes: u64, name: &Path) -> Result<
     projection.push(required("intensity", "UInt8 or Float32", &|t| {
         matches!(t, DataType::UInt8 | DataType::Float32)
     })?);
-    let ring_column = column("laser_number", "UInt8 or UInt16", &|t| matches!(t, DataType::UInt8 | DataType::UInt16))?;
+    let ring_column =
+        column("laser_number", "UInt8 or UInt16", &|t| matches!(t, DataType::UInt8 | DataType::UInt16))?;
     projection.extend(ring_column);
 
     reader.seek(SeekFrom::Start(0)).map_err(|e| Error::io(name, e))?;
@@ -100,7 +104,10 @@ fn decode<R: Read + Seek>(mut reader: R, len_bytes: u64, name: &Path) -> Result<
     for batch in batches {
         let batch = batch.map_err(|e| arrow_error(name, e))?;
         if cloud.points.len() + batch.num_rows() > rows {
-            return Err(Error::format(name, format!("the record batches hold more than the {rows} rows their headers state")));
+            return Err(Error::format(
+                name,
+                format!("the record batches hold more than the {rows} rows their headers state"),
+            ));
         }
         push_batch(&batch, ring_column.is_some(), &mut cloud, name)?;
     }
@@ -109,11 +116,8 @@ fn decode<R: Read + Seek>(mut reader: R, len_bytes: u64, name: &Path) -> Result<
 
 /// Appends one record batch's points (and rings when `with_ring`).
 fn push_batch(batch: &RecordBatch, with_ring: bool, cloud: &mut PointCloud, name: &Path) -> Result<()> {
-    let [x, y, z] = [0, 1, 2].map(|i| COORDINATES.get(i).map(|c| floats(batch, c, name)));
-    let unwrap = |v: Option<Result<Vec<f32>>>| {
-        v.unwrap_or_else(|| Err(Error::Internal("AV2 reader: coordinate index".into())))
-    };
-    let (x, y, z) = (unwrap(x)?, unwrap(y)?, unwrap(z)?);
+    let [x, y, z] = COORDINATES.map(|c| floats(batch, c, name));
+    let (x, y, z) = (x?, y?, z?);
     let intensity = floats(batch, "intensity", name)?;
     let n = batch.num_rows();
     if [x.len(), y.len(), z.len(), intensity.len()].iter().any(|&len| len != n) {
@@ -135,7 +139,10 @@ fn push_batch(batch: &RecordBatch, with_ring: bool, cloud: &mut PointCloud, name
             cloud.ring.extend(r.values().iter().copied());
         }
         if cloud.ring.len() != cloud.points.len() {
-            return Err(Error::format(name, "column 'laser_number' is not as long as the others".to_string()));
+            return Err(Error::format(
+                name,
+                "column 'laser_number' is not as long as the others".to_string(),
+            ));
         }
     }
     Ok(())
@@ -173,9 +180,7 @@ fn arrow_error(name: &Path, e: arrow_schema::ArrowError) -> Error {
 /// Reads the footer: the schema and the total row count of the record batches, from their
 /// message headers only (no column data is read).
 fn survey(reader: &mut (impl Read + Seek), len_bytes: u64, name: &Path) -> Result<(Schema, u64)> {
-    let not_arrow = |why: String| {
-        Error::format(name, format!("not an Arrow IPC file (Feather v2): {why}"))
-    };
+    let not_arrow = |why: String| Error::format(name, format!("not an Arrow IPC file (Feather v2): {why}"));
     if len_bytes == 0 {
         return Err(not_arrow("the file is empty".into()));
     }
@@ -214,7 +219,8 @@ fn survey(reader: &mut (impl Read + Seek), len_bytes: u64, name: &Path) -> Resul
             .zip(meta_len)
             .zip(body_len)
             .and_then(|((o, m), b)| o.checked_add(m)?.checked_add(b).map(|end| (o, m, end)));
-        let Some((offset, meta_len, _)) = end.filter(|&(_, m, end)| end <= len_bytes && m <= MAX_METADATA_BYTES)
+        let Some((offset, meta_len, _)) =
+            end.filter(|&(_, m, end)| end <= len_bytes && m <= MAX_METADATA_BYTES)
         else {
             return Err(not_arrow(format!("record batch {i} lies outside the {len_bytes}-byte file")));
         };
@@ -226,8 +232,8 @@ fn survey(reader: &mut (impl Read + Seek), len_bytes: u64, name: &Path) -> Resul
             [_, _, _, _, rest @ ..] => rest,
             _ => return Err(not_arrow(format!("record batch {i}: message header too short"))),
         };
-        let message =
-            arrow_ipc::root_as_message(flatbuffer).map_err(|e| not_arrow(format!("record batch {i}: {e}")))?;
+        let message = arrow_ipc::root_as_message(flatbuffer)
+            .map_err(|e| not_arrow(format!("record batch {i}: {e}")))?;
         let batch = message
             .header_as_record_batch()
             .ok_or_else(|| not_arrow(format!("block {i} is not a record batch")))?;

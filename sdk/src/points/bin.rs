@@ -94,7 +94,13 @@ fn decode<const F: usize>(mut reader: impl Read, len_bytes: u64, name: &Path) ->
             let [x_m, y_m, z_m, intensity, rest @ ..] = values.as_slice() else {
                 return Err(Error::Internal(format!("bin reader: {F}-value record")));
             };
-            cloud.points.push(Point { x_m: *x_m, y_m: *y_m, z_m: *z_m, intensity: *intensity, time_lag_s: 0.0 });
+            cloud.points.push(Point {
+                x_m: *x_m,
+                y_m: *y_m,
+                z_m: *z_m,
+                intensity: *intensity,
+                time_lag_s: 0.0,
+            });
             if let Some(&ring) = rest.first() {
                 cloud.ring.push(ring_index(ring, done + i, name)?);
             }
@@ -109,6 +115,9 @@ fn ring_index(ring: f32, point: usize, name: &Path) -> Result<u16> {
     if ring.fract() == 0.0 && (0.0..=f32::from(u16::MAX)).contains(&ring) {
         Ok(ring as u16)
     } else {
-        Err(Error::format(name, format!("point {point}: ring {ring} is not a laser index (a whole number 0..=65535)")))
+        Err(Error::format(
+            name,
+            format!("point {point}: ring {ring} is not a laser index (a whole number 0..=65535)"),
+        ))
     }
 }

@@ -74,10 +74,7 @@ impl FromStr for PointFormat {
         let wanted = s.trim().to_lowercase();
         PointFormat::ALL.into_iter().find(|f| f.name() == wanted).ok_or_else(|| {
             let names: Vec<&str> = PointFormat::ALL.iter().map(|f| f.name()).collect();
-            Error::InvalidArgument(format!(
-                "unknown point format {s:?}; accepted: {}",
-                names.join(", ")
-            ))
+            Error::InvalidArgument(format!("unknown point format {s:?}; accepted: {}", names.join(", ")))
         })
     }
 }

@@ -29,7 +29,10 @@ pub(super) fn read_exact(
     reader.read_exact(buf).map_err(|e| match e.kind() {
         ErrorKind::UnexpectedEof => Error::format(
             name,
-            format!("truncated: the input ended while reading {what} ({} bytes from byte {at_byte})", buf.len()),
+            format!(
+                "truncated: the input ended while reading {what} ({} bytes from byte {at_byte})",
+                buf.len()
+            ),
         ),
         _ => Error::io(name, e),
     })

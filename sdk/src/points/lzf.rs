@@ -60,10 +60,7 @@ pub(super) fn decompress(input: &[u8], expected_len: usize) -> Result<Vec<u8>, S
         }
     }
     if out.len() != expected_len {
-        return Err(format!(
-            "LZF stream: decompressed to {} bytes, expected {expected_len}",
-            out.len()
-        ));
+        return Err(format!("LZF stream: decompressed to {} bytes, expected {expected_len}", out.len()));
     }
     Ok(out)
 }

@@ -116,10 +116,13 @@ fn check_point_count(points: u64, name: &Path, source: &str) -> Result<usize> {
     if points > MAX_POINTS_PER_FILE {
         return Err(Error::TooLarge {
             path: name.to_path_buf(),
-            what: format!("{points} points ({source}), more than MAX_POINTS_PER_FILE = {MAX_POINTS_PER_FILE}"),
+            what: format!(
+                "{points} points ({source}), more than MAX_POINTS_PER_FILE = {MAX_POINTS_PER_FILE}"
+            ),
         });
     }
-    usize::try_from(points).map_err(|_| {
-        Error::TooLarge { path: name.to_path_buf(), what: format!("{points} points do not fit in memory") }
+    usize::try_from(points).map_err(|_| Error::TooLarge {
+        path: name.to_path_buf(),
+        what: format!("{points} points do not fit in memory"),
     })
 }

@@ -242,18 +242,21 @@ pub(super) fn decode_ascii(
 }
 
 /// Reads the next line into `line` (false at the end of the input), counting lines.
-fn next_line(reader: &mut impl BufRead, line: &mut Vec<u8>, line_no: &mut usize, name: &Path) -> Result<bool> {
+fn next_line(
+    reader: &mut impl BufRead,
+    line: &mut Vec<u8>,
+    line_no: &mut usize,
+    name: &Path,
+) -> Result<bool> {
     line.clear();
-    let n = reader.by_ref().take(MAX_ASCII_LINE_BYTES).read_until(b'\n', line).map_err(|e| Error::io(name, e))?;
+    let n =
+        reader.by_ref().take(MAX_ASCII_LINE_BYTES).read_until(b'\n', line).map_err(|e| Error::io(name, e))?;
     if n == 0 {
         return Ok(false);
     }
     *line_no += 1;
     if n as u64 == MAX_ASCII_LINE_BYTES && line.last() != Some(&b'\n') {
-        return Err(Error::format(
-            name,
-            format!("line {line_no}: longer than {MAX_ASCII_LINE_BYTES} bytes"),
-        ));
+        return Err(Error::format(name, format!("line {line_no}: longer than {MAX_ASCII_LINE_BYTES} bytes")));
     }
     Ok(true)
 }

@@ -92,7 +92,10 @@ impl Scalar {
         };
         scalar.ok_or_else(|| {
             let sizes = if type_token == "F" { "2, 4 or 8" } else { "1, 2, 4 or 8" };
-            Error::format(name, format!("SIZE of field '{field}' (TYPE {type_token}): {size}, expected {sizes}"))
+            Error::format(
+                name,
+                format!("SIZE of field '{field}' (TYPE {type_token}): {size}, expected {sizes}"),
+            )
         })
     }
 }
@@ -216,7 +219,9 @@ pub(super) fn read_header(reader: &mut impl BufRead, name: &Path) -> Result<Head
             _ => {
                 return Err(Error::format(
                     name,
-                    format!("line {line_no}: unknown PCD header keyword '{keyword}', so not a PCD v0.7 header"),
+                    format!(
+                        "line {line_no}: unknown PCD header keyword '{keyword}', so not a PCD v0.7 header"
+                    ),
                 ))
             }
         };
@@ -229,12 +234,21 @@ fn parse_count(values: &[String], keyword: &str, line_no: usize, name: &Path) ->
         [v] => v.parse().map_err(|_| {
             Error::format(name, format!("line {line_no}: {keyword} '{v}' is not a non-negative whole number"))
         }),
-        _ => Err(Error::format(name, format!("line {line_no}: {keyword} needs 1 value, found {}", values.len()))),
+        _ => Err(Error::format(
+            name,
+            format!("line {line_no}: {keyword} needs 1 value, found {}", values.len()),
+        )),
     }
 }
 
 impl Lines {
-    fn finish(self, encoding: Encoding, header_bytes: u64, header_lines: usize, name: &Path) -> Result<Header> {
+    fn finish(
+        self,
+        encoding: Encoding,
+        header_bytes: u64,
+        header_lines: usize,
+        name: &Path,
+    ) -> Result<Header> {
         let missing = |what: &str| Error::format(name, format!("the PCD header has no {what} line"));
         let field_names = self.fields.ok_or_else(|| missing("FIELDS"))?;
         let sizes = self.size.ok_or_else(|| missing("SIZE"))?;
@@ -257,9 +271,9 @@ impl Lines {
         let mut fields = Vec::with_capacity(field_names.len());
         let (mut offset, mut value_index) = (0usize, 0usize);
         for (((field, size), type_token), count) in field_names.iter().zip(&sizes).zip(&types).zip(&counts) {
-            let size: usize = size
-                .parse()
-                .map_err(|_| Error::format(name, format!("SIZE of field '{field}': '{size}' is not a number")))?;
+            let size: usize = size.parse().map_err(|_| {
+                Error::format(name, format!("SIZE of field '{field}': '{size}' is not a number"))
+            })?;
             let scalar = Scalar::from_type_and_size(&type_token.to_ascii_uppercase(), size, field, name)?;
             let count: usize = count.parse().ok().filter(|&c| c >= 1).ok_or_else(|| {
                 Error::format(name, format!("COUNT of field '{field}': '{count}' is not a whole number >= 1"))
@@ -291,7 +305,10 @@ impl Lines {
                 )
             })?;
             if let Some(f) = fields.get(index).filter(|f| f.count != 1) {
-                return Err(Error::format(name, format!("field '{required}': COUNT {}, expected 1", f.count)));
+                return Err(Error::format(
+                    name,
+                    format!("field '{required}': COUNT {}, expected 1", f.count),
+                ));
             }
             *slot = index;
         }
@@ -299,9 +316,10 @@ impl Lines {
         let width = self.width.ok_or_else(|| missing("WIDTH"))?;
         let height = self.height.unwrap_or(1);
         let grid = width.checked_mul(height);
-        let points = self.points.or(grid).ok_or_else(|| {
-            Error::format(name, format!("WIDTH {width} x HEIGHT {height} overflows"))
-        })?;
+        let points = self
+            .points
+            .or(grid)
+            .ok_or_else(|| Error::format(name, format!("WIDTH {width} x HEIGHT {height} overflows")))?;
         if grid != Some(points) {
             return Err(Error::format(
                 name,

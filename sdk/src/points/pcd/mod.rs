@@ -44,9 +44,9 @@ pub fn parse_pcd(bytes: &[u8], name: impl AsRef<Path>) -> Result<PointCloud> {
 
 fn decode(mut reader: impl BufRead, len_bytes: u64, name: &Path) -> Result<PointCloud> {
     let header = header::read_header(&mut reader, name)?;
-    let data_bytes = len_bytes.checked_sub(header.header_bytes).ok_or_else(|| {
-        Error::format(name, "the input shrank while its header was read".to_string())
-    })?;
+    let data_bytes = len_bytes
+        .checked_sub(header.header_bytes)
+        .ok_or_else(|| Error::format(name, "the input shrank while its header was read".to_string()))?;
     match header.encoding {
         header::Encoding::Ascii => data::decode_ascii(reader, &header, data_bytes, name),
         header::Encoding::Binary => data::decode_binary(reader, &header, data_bytes, name),
