@@ -1,1 +1,3 @@
 //! Shared inputs for the criterion benchmarks.
+
+pub mod lidar_pattern;

@@ -9,8 +9,10 @@
 pub mod error;
 pub mod grid;
 pub mod model_meta;
+pub mod pillars;
 pub mod points;
 pub mod pose;
+pub mod sweeps;
 
 pub use error::{Error, ErrorCode, Result};
 pub use grid::GridSpec;

@@ -1,0 +1,714 @@
+//! Pillarization: the 15 per-point features and the flat cell index of each point.
+//!
+//! This is the one pre-processing shared by training (`lidar2map-export`, Burn) and inference
+//! (the ONNX Runtime engine): both call [`Pillarizer::run`] (or [`pillarize`]) on points in the
+//! keyframe's ego frame (see [`crate::sweeps`]), so a model and the SDK cannot disagree about
+//! its inputs.
+//!
+//! # What is computed
+//! Every point inside the grid (the cell of [`GridSpec::cell_of`]: x, y and z inside their
+//! ranges) is kept, in input order; the others are dropped and counted ([`PillarStats`]). A
+//! *pillar* is the set of kept points sharing a cell; there is no cap on points per pillar
+//! (dynamic pillars: the model scatter-means per-point embeddings by [`Pillars::cell_index`]).
+//! Per kept point, the columns of [`Pillars::features`] are, in exactly the order of
+//! [`POINT_FEATURES`]:
+//!
+//! | col | feature | value |
+//! |---|---|---|
+//! | 0..3 | `x_m`, `y_m`, `z_m` | the point, ego frame |
+//! | 3 | `intensity` | as given |
+//! | 4 | `time_lag_s` | as given |
+//! | 5 | `pillar_point_count` | number of kept points in the pillar, as f32 |
+//! | 6..9 | `d{x,y,z}_from_pillar_centroid_m` | point − pillar centroid |
+//! | 9..12 | `pillar_centroid_{x,y,z}_m` | mean of the pillar's kept points |
+//! | 12..15 | `d{x,y,z}_from_cell_centre_m` | point − ([`GridSpec::cell_centre_m`], [`GridSpec::z_centre_m`]) |
+//!
+//! # Numeric conventions
+//! - All arithmetic is f32 and sequential in input order, so the results are deterministic
+//!   and bit-identical between training and inference on any machine (no FMA contraction, no
+//!   thread-dependent summation order).
+//! - Binning is exactly [`GridSpec::cell_of`]: `col = floor((x − x_min_m) / resolution_m)`,
+//!   `row = floor((y − y_min_m) / resolution_m)` with an IEEE division (not a multiplication
+//!   by the reciprocal, which would move points across cell edges); z in `[z_min_m, z_max_m)`.
+//!   The cell centre is `x_min_m + (col + 0.5) · resolution_m` ([`GridSpec::cell_centre_m`]);
+//!   the z "centre" is the middle of the single z bin ([`GridSpec::z_centre_m`]).
+//! - The centroid is accumulated as an f32 sum of *offsets from the cell centre* (|dx|, |dy|
+//!   ≤ resolution / 2), not of absolute coordinates, then `centroid = centre + sum / count`:
+//!   this keeps about 1e-6 m for thousands of points per pillar, as good as f64 sums of
+//!   absolute coordinates (checked against an f64 reference in the tests) at half the
+//!   accumulator size.
+//! - `d*_from_pillar_centroid_m = point − centroid`, both f32.
+//! - A point is *non-finite* when any of its five channels (x, y, z, intensity, time lag) is
+//!   NaN or infinite; such points are dropped before the grid test and counted apart.
+//!
+//! # Performance
+//! Three passes: (1) bin eight points at a time (branch-free, so the compiler vectorises the
+//! division and the grid test) and add each kept point to its cell's 16-byte accumulator;
+//! (2) turn the touched cells' sums into centroids; (3) write the 15 columns. Accumulators are
+//! touched sparsely and reset only where touched; there is no hashing and, once the buffers
+//! have grown to the largest frame seen, no allocation. One thread on purpose: pass 3 is bound
+//! by memory bandwidth (68 bytes written per kept point), and a second core does more good
+//! running the next frame's pillarization beside this frame's inference. Measured in
+//! `benches/benches/pillarize.rs`.
+
+use crate::error::{Error, Result};
+use crate::grid::GridSpec;
+use crate::model_meta::POINT_FEATURES;
+use crate::points::Point;
+
+/// Number of per-point features (columns of [`Pillars::features`]).
+pub const NUM_POINT_FEATURES: usize = 15;
+
+const _: () = assert!(NUM_POINT_FEATURES == POINT_FEATURES.len());
+
+/// The largest grid a [`Pillarizer`] accepts, in cells (16 bytes of accumulator per cell).
+pub const MAX_GRID_CELLS: usize = 1 << 26;
+
+/// The most cells along one axis a [`Pillarizer`] accepts (binning uses exact f32 integers).
+pub const MAX_GRID_CELLS_PER_AXIS: usize = 1 << 22;
+
+/// Points binned together (one pass-1 batch).
+const LANES: usize = 8;
+
+/// 2^23: adding it to an f32 in [0, 2^23) rounds that value to an integer.
+const TWO_POW_23: f32 = 8_388_608.0;
+
+/// Column of `pillar_point_count` in [`Pillars::features`].
+const COL_COUNT: usize = 5;
+/// First column of `d*_from_pillar_centroid_m`.
+const COL_FROM_CENTROID: usize = 6;
+/// First column of `pillar_centroid_*_m`.
+const COL_CENTROID: usize = 9;
+/// First column of `d*_from_cell_centre_m`.
+const COL_FROM_CENTRE: usize = 12;
+
+const _: () = assert!(
+    COL_COUNT == 5 && COL_FROM_CENTROID == 6 && COL_CENTROID == 9 && COL_FROM_CENTRE + 3 == NUM_POINT_FEATURES
+);
+
+/// Counts of what happened to the input points.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct PillarStats {
+    /// Points given.
+    pub points_in: usize,
+    /// Points kept (inside the grid and finite): the rows of [`Pillars::features`].
+    pub kept: usize,
+    /// Finite points outside the grid's x, y or z range.
+    pub dropped_outside_grid: usize,
+    /// Points with a NaN or infinite channel.
+    pub dropped_non_finite: usize,
+}
+
+/// The model's inputs for one frame.
+///
+/// # Shapes
+/// - `features`: `[num_points, NUM_POINT_FEATURES]`, row-major, f32 (the ONNX input
+///   [`crate::model_meta::INPUT_POINT_FEATURES`]).
+/// - `cell_index`: `[num_points]`, i64, the flat index `row * cols + col` of each point's cell
+///   (row = y index, col = x index, as [`GridSpec`]); the ONNX input
+///   [`crate::model_meta::INPUT_POINT_CELL_INDEX`] is this shaped `[num_points, 1]`.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Pillars {
+    /// Per-point features, `num_points x 15`, row-major, columns as [`POINT_FEATURES`].
+    pub features: Vec<f32>,
+    /// Per-point flat cell index `row * cols + col`.
+    pub cell_index: Vec<i64>,
+    /// Number of non-empty pillars (distinct values in `cell_index`).
+    pub num_pillars: usize,
+    /// What happened to the input points.
+    pub stats: PillarStats,
+}
+
+impl Pillars {
+    /// Number of kept points (rows of `features`).
+    pub fn num_points(&self) -> usize {
+        self.cell_index.len()
+    }
+
+    /// The 15 features of kept point `i`, or `None` past the end.
+    pub fn point_features(&self, i: usize) -> Option<&[f32]> {
+        let start = i.checked_mul(NUM_POINT_FEATURES)?;
+        self.features.get(start..start.checked_add(NUM_POINT_FEATURES)?)
+    }
+
+    fn clear(&mut self, points_in: usize) {
+        self.features.clear();
+        self.cell_index.clear();
+        self.num_pillars = 0;
+        self.stats = PillarStats { points_in, ..PillarStats::default() };
+    }
+}
+
+/// Per-cell accumulator. During pass 1 `x, y, z` hold sums of offsets from the cell centre;
+/// after pass 2 they hold the centroid. All zero between runs.
+#[derive(Clone, Copy, Debug, Default)]
+#[repr(C, align(16))]
+struct CellAccumulator {
+    count: u32,
+    x: f32,
+    y: f32,
+    z: f32,
+}
+
+/// What pass 1 keeps of a point for pass 3.
+#[derive(Clone, Copy, Debug, Default)]
+struct KeptPoint {
+    /// Index in the input.
+    src: u32,
+    /// Flat cell index.
+    cell: u32,
+    /// Offset from the cell centre, x, metres.
+    dx_m: f32,
+    /// Offset from the cell centre, y, metres.
+    dy_m: f32,
+}
+
+/// The grid as pass 1 uses it.
+#[derive(Clone, Copy, Debug)]
+struct Binning {
+    x_min_m: f32,
+    y_min_m: f32,
+    z_min_m: f32,
+    z_max_m: f32,
+    z_centre_m: f32,
+    resolution_m: f32,
+    cols_f: f32,
+    rows_f: f32,
+    cols: u32,
+    /// First of the `LANES` scratch accumulators that dropped points are added to (so the
+    /// batch needs no branch); they sit past the grid's cells and are reset after each run.
+    first_dummy_cell: u32,
+}
+
+/// Running counts of pass 1.
+#[derive(Clone, Copy, Debug, Default)]
+struct BinCounts {
+    kept: usize,
+    touched: usize,
+    non_finite: usize,
+    outside: usize,
+}
+
+/// Reusable pillarization for one grid: keeps its buffers between frames, so a steady stream
+/// of frames allocates nothing after the first (largest) one.
+#[derive(Clone, Debug)]
+pub struct Pillarizer {
+    grid: GridSpec,
+    binning: Binning,
+    /// `grid.cells()` accumulators, then `LANES` scratch ones.
+    cells: Vec<CellAccumulator>,
+    /// Cells touched in this run (the first `BinCounts::touched` entries are valid).
+    touched: Vec<u32>,
+    /// Kept points of this run (the first `BinCounts::kept` entries are valid).
+    kept: Vec<KeptPoint>,
+    out: Pillars,
+}
+
+impl Pillarizer {
+    /// A pillarizer for `grid`, which must be valid ([`GridSpec::validate`]) and hold at most
+    /// [`MAX_GRID_CELLS`] cells, at most [`MAX_GRID_CELLS_PER_AXIS`] along each axis.
+    pub fn new(grid: GridSpec) -> Result<Self> {
+        grid.validate()?;
+        let (rows, cols) = (grid.rows(), grid.cols());
+        let cells = grid.cells();
+        if cells > MAX_GRID_CELLS || rows > MAX_GRID_CELLS_PER_AXIS || cols > MAX_GRID_CELLS_PER_AXIS {
+            return Err(Error::InvalidArgument(format!(
+                "grid {rows} x {cols} = {cells} cells: the pillarizer supports at most {MAX_GRID_CELLS} cells, \
+                 {MAX_GRID_CELLS_PER_AXIS} along an axis"
+            )));
+        }
+        let binning = Binning {
+            x_min_m: grid.x_min_m,
+            y_min_m: grid.y_min_m,
+            z_min_m: grid.z_min_m,
+            z_max_m: grid.z_max_m,
+            z_centre_m: grid.z_centre_m(),
+            resolution_m: grid.resolution_m,
+            cols_f: cols as f32,
+            rows_f: rows as f32,
+            cols: cols as u32,
+            first_dummy_cell: cells as u32,
+        };
+        Ok(Pillarizer {
+            grid,
+            binning,
+            cells: vec![CellAccumulator::default(); cells + LANES],
+            touched: Vec::new(),
+            kept: Vec::new(),
+            out: Pillars::default(),
+        })
+    }
+
+    /// The grid.
+    pub fn grid(&self) -> &GridSpec {
+        &self.grid
+    }
+
+    /// Pillarizes `points_in_ego` into the pillarizer's own buffer and returns it.
+    ///
+    /// Errors: [`Error::InvalidArgument`] when no point is kept (empty input, or every point
+    /// non-finite or outside the grid), naming the counts; or more than `u32::MAX` points.
+    pub fn run(&mut self, points_in_ego: &[Point]) -> Result<&Pillars> {
+        let mut out = std::mem::take(&mut self.out);
+        let result = self.run_into(points_in_ego, &mut out);
+        self.out = out;
+        result.map(|()| &self.out)
+    }
+
+    /// Pillarizes `points_in_ego` into `out`, reusing its buffers. On error `out` holds no
+    /// points and its `stats` say why.
+    ///
+    /// # Shapes
+    /// - `points_in_ego`: `[N]` points, ego frame.
+    /// - `out.features`: `[K, 15]`, `out.cell_index`: `[K]`, with `K = out.stats.kept <= N`.
+    pub fn run_into(&mut self, points_in_ego: &[Point], out: &mut Pillars) -> Result<()> {
+        out.clear(points_in_ego.len());
+        let result = self.pillarize(points_in_ego, out);
+        // Leave every accumulator at zero for the next run, whatever happened.
+        for &cell in self.touched.iter().take(out.num_pillars) {
+            if let Some(acc) = self.cells.get_mut(cell as usize) {
+                *acc = CellAccumulator::default();
+            }
+        }
+        for acc in self.cells.iter_mut().skip(self.binning.first_dummy_cell as usize) {
+            *acc = CellAccumulator::default();
+        }
+        if result.is_err() {
+            out.features.clear();
+            out.cell_index.clear();
+            out.num_pillars = 0;
+        }
+        result
+    }
+
+    fn pillarize(&mut self, points_in_ego: &[Point], out: &mut Pillars) -> Result<()> {
+        if points_in_ego.len() > u32::MAX as usize {
+            return Err(Error::InvalidArgument(format!(
+                "pillarize: {} points, at most {} supported",
+                points_in_ego.len(),
+                u32::MAX
+            )));
+        }
+        let counts = self.bin_and_accumulate(points_in_ego);
+        // `num_pillars` first, so `run_into` resets the touched cells even on error.
+        out.num_pillars = counts.touched;
+        out.stats.kept = counts.kept;
+        out.stats.dropped_non_finite = counts.non_finite;
+        out.stats.dropped_outside_grid = counts.outside;
+        let grid = &self.grid;
+        if counts.kept == 0 {
+            return Err(Error::InvalidArgument(format!(
+                "no point inside the grid: {} points, {} non-finite, {} outside x [{}, {}) y [{}, {}) z [{}, {}) m",
+                points_in_ego.len(),
+                counts.non_finite,
+                counts.outside,
+                grid.x_min_m,
+                grid.x_max_m,
+                grid.y_min_m,
+                grid.y_max_m,
+                grid.z_min_m,
+                grid.z_max_m
+            )));
+        }
+
+        // Pass 2: centroids of the touched cells.
+        let b = self.binning;
+        let cols = grid.cols();
+        for &cell in self.touched.iter().take(counts.touched) {
+            let cell = cell as usize;
+            let (cx, cy) = grid.cell_centre_m(cell / cols, cell % cols);
+            let acc = self.cells.get_mut(cell).ok_or_else(|| cell_out_of_range(cell, grid))?;
+            let n = acc.count as f32;
+            acc.x = cx + acc.x / n;
+            acc.y = cy + acc.y / n;
+            acc.z = b.z_centre_m + acc.z / n;
+        }
+
+        // Pass 3: the 15 columns, in input order.
+        out.features.resize(counts.kept * NUM_POINT_FEATURES, 0.0);
+        out.cell_index.resize(counts.kept, 0);
+        let kept = self.kept.get(..counts.kept).unwrap_or_default();
+        let rows = out.features.chunks_exact_mut(NUM_POINT_FEATURES).zip(out.cell_index.iter_mut());
+        for (kp, (row, cell_index)) in kept.iter().zip(rows) {
+            let p = points_in_ego.get(kp.src as usize).ok_or_else(|| {
+                Error::Internal(format!("kept point {} past the {} input points", kp.src, points_in_ego.len()))
+            })?;
+            let acc = *self.cells.get(kp.cell as usize).ok_or_else(|| cell_out_of_range(kp.cell as usize, grid))?;
+            row.copy_from_slice(&[
+                p.x_m,
+                p.y_m,
+                p.z_m,
+                p.intensity,
+                p.time_lag_s,
+                acc.count as f32,
+                p.x_m - acc.x,
+                p.y_m - acc.y,
+                p.z_m - acc.z,
+                acc.x,
+                acc.y,
+                acc.z,
+                kp.dx_m,
+                kp.dy_m,
+                p.z_m - b.z_centre_m,
+            ]);
+            *cell_index = i64::from(kp.cell);
+        }
+        Ok(())
+    }
+
+    /// Pass 1: bins every point, adds the kept ones to their cells' accumulators, records
+    /// the kept points and the newly touched cells.
+    fn bin_and_accumulate(&mut self, points_in_ego: &[Point]) -> BinCounts {
+        // Room for a whole batch past the last kept point: a batch writes a slot per lane.
+        let room = points_in_ego.len() + LANES;
+        if self.kept.len() < room {
+            self.kept.resize(room, KeptPoint::default());
+        }
+        if self.touched.len() < room {
+            self.touched.resize(room, 0);
+        }
+        let mut counts = BinCounts::default();
+        let (batches, rest) = points_in_ego.as_chunks::<LANES>();
+        for (i, batch) in batches.iter().enumerate() {
+            self.bin_batch(batch, LANES, (i * LANES) as u32, &mut counts);
+        }
+        if !rest.is_empty() {
+            let mut batch = [Point::default(); LANES];
+            for (slot, p) in batch.iter_mut().zip(rest) {
+                *slot = *p;
+            }
+            self.bin_batch(&batch, rest.len(), (batches.len() * LANES) as u32, &mut counts);
+        }
+        counts
+    }
+
+    /// Bins the first `live` points of `batch`, whose first point has input index `first`.
+    #[inline(always)]
+    fn bin_batch(&mut self, batch: &[Point; LANES], live: usize, first: u32, counts: &mut BinCounts) {
+        let b = self.binning;
+        let mut cell = [0u32; LANES];
+        let mut dx_m = [0f32; LANES];
+        let mut dy_m = [0f32; LANES];
+        let mut finite = [false; LANES];
+        let mut inside = [false; LANES];
+        // Branch-free, lane by lane, so that it vectorises.
+        for j in 0..LANES {
+            let p = &batch[j];
+            finite[j] = p.x_m.is_finite()
+                & p.y_m.is_finite()
+                & p.z_m.is_finite()
+                & p.intensity.is_finite()
+                & p.time_lag_s.is_finite();
+            let c = (p.x_m - b.x_min_m) / b.resolution_m;
+            let r = (p.y_m - b.y_min_m) / b.resolution_m;
+            // floor(c) in [0, cols) exactly when c in [0, cols): as GridSpec::cell_of.
+            inside[j] = (p.z_m >= b.z_min_m)
+                & (p.z_m < b.z_max_m)
+                & (c >= 0.0)
+                & (c < b.cols_f)
+                & (r >= 0.0)
+                & (r < b.rows_f);
+            let (col_f, col) = floor_below_2_pow_23(if inside[j] { c } else { 0.0 });
+            let (row_f, row) = floor_below_2_pow_23(if inside[j] { r } else { 0.0 });
+            let valid = finite[j] & inside[j] & (j < live);
+            cell[j] = if valid { row * b.cols + col } else { b.first_dummy_cell + j as u32 };
+            // As GridSpec::cell_centre_m (col_f is the exact f32 of col).
+            dx_m[j] = p.x_m - (b.x_min_m + (col_f + 0.5) * b.resolution_m);
+            dy_m[j] = p.y_m - (b.y_min_m + (row_f + 0.5) * b.resolution_m);
+        }
+        for j in 0..LANES {
+            let live_j = j < live;
+            let valid = finite[j] & inside[j] & live_j;
+            let dz_m = batch[j].z_m - b.z_centre_m;
+            // `cell` is in range by construction (a grid cell or a scratch one); `get_mut`
+            // keeps that a checked fact rather than a panic.
+            if let Some(acc) = self.cells.get_mut(cell[j] as usize) {
+                if let Some(slot) = self.touched.get_mut(counts.touched) {
+                    *slot = cell[j];
+                }
+                counts.touched += usize::from(valid & (acc.count == 0));
+                acc.count = acc.count.wrapping_add(1);
+                acc.x += dx_m[j];
+                acc.y += dy_m[j];
+                acc.z += dz_m;
+            }
+            if let Some(slot) = self.kept.get_mut(counts.kept) {
+                *slot = KeptPoint { src: first + j as u32, cell: cell[j], dx_m: dx_m[j], dy_m: dy_m[j] };
+            }
+            counts.kept += usize::from(valid);
+            counts.non_finite += usize::from(!finite[j] & live_j);
+            counts.outside += usize::from(finite[j] & !inside[j] & live_j);
+        }
+    }
+}
+
+/// `(floor(v), floor(v) as u32)` for `v` in [0, 2^23), branch-free and without a
+/// float-to-int conversion (which does not vectorise on x86-64's baseline): adding 2^23
+/// rounds `v` to the nearest integer, read back from the bits; one is taken off if that
+/// rounded up.
+#[inline(always)]
+fn floor_below_2_pow_23(v: f32) -> (f32, u32) {
+    let t = v + TWO_POW_23;
+    let nearest = t - TWO_POW_23;
+    let above = nearest > v;
+    let int = t.to_bits().wrapping_sub(TWO_POW_23.to_bits()).wrapping_sub(u32::from(above));
+    (if above { nearest - 1.0 } else { nearest }, int)
+}
+
+fn cell_out_of_range(cell: usize, grid: &GridSpec) -> Error {
+    Error::Internal(format!("cell {cell} outside the {} x {} grid", grid.rows(), grid.cols()))
+}
+
+/// One-shot pillarization of `points_in_ego` on `grid` (allocates; use a [`Pillarizer`] for
+/// a stream of frames). Errors as [`Pillarizer::new`] and [`Pillarizer::run`].
+pub fn pillarize(points_in_ego: &[Point], grid: &GridSpec) -> Result<Pillars> {
+    let mut pillarizer = Pillarizer::new(*grid)?;
+    let mut out = Pillars::default();
+    pillarizer.run_into(points_in_ego, &mut out)?;
+    Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn pt(x_m: f32, y_m: f32, z_m: f32) -> Point {
+        Point { x_m, y_m, z_m, intensity: 7.0, time_lag_s: 0.05 }
+    }
+
+    fn close(a: f32, b: f32) -> bool {
+        (a - b).abs() < 1e-5
+    }
+
+    /// A small grid: x in [0, 4), y in [0, 2), 1 m cells, z in [-2, 4) (z centre 1 m).
+    fn small_grid() -> GridSpec {
+        GridSpec { x_min_m: 0.0, x_max_m: 4.0, y_min_m: 0.0, y_max_m: 2.0, z_min_m: -2.0, z_max_m: 4.0, resolution_m: 1.0 }
+    }
+
+    #[test]
+    fn feature_names_match_model_meta() {
+        assert_eq!(POINT_FEATURES[COL_COUNT], "pillar_point_count");
+        assert_eq!(POINT_FEATURES[COL_FROM_CENTROID], "dx_from_pillar_centroid_m");
+        assert_eq!(POINT_FEATURES[COL_CENTROID + 2], "pillar_centroid_z_m");
+        assert_eq!(POINT_FEATURES[COL_FROM_CENTRE], "dx_from_cell_centre_m");
+    }
+
+    #[test]
+    fn hand_computed_features_in_two_cells() {
+        // Cell (row 0, col 1): centre (1.5, 0.5); points (1.2, 0.1, 0) and (1.8, 0.3, 2).
+        // Cell (row 1, col 3): centre (3.5, 1.5); point (3.9, 1.6, -1).
+        let points = [pt(1.2, 0.1, 0.0), pt(3.9, 1.6, -1.0), pt(1.8, 0.3, 2.0)];
+        let p = pillarize(&points, &small_grid()).unwrap();
+        assert_eq!(p.num_points(), 3);
+        assert_eq!(p.num_pillars, 2);
+        assert_eq!(p.cell_index, vec![1, 4 + 3, 1]);
+        #[rustfmt::skip]
+        let expected: [[f32; 15]; 3] = [
+            // x, y, z, i, t, n, d-centroid (3), centroid (3), d-centre (3, z centre 1 m)
+            [1.2, 0.1, 0.0, 7.0, 0.05, 2.0, -0.3, -0.1, -1.0, 1.5, 0.2, 1.0, -0.3, -0.4, -1.0],
+            [3.9, 1.6, -1.0, 7.0, 0.05, 1.0, 0.0, 0.0, 0.0, 3.9, 1.6, -1.0, 0.4, 0.1, -2.0],
+            [1.8, 0.3, 2.0, 7.0, 0.05, 2.0, 0.3, 0.1, 1.0, 1.5, 0.2, 1.0, 0.3, -0.2, 1.0],
+        ];
+        for (i, want) in expected.iter().enumerate() {
+            let got = p.point_features(i).unwrap();
+            assert!(got.iter().zip(want).all(|(a, b)| close(*a, *b)), "point {i}: {got:?} != {want:?}");
+        }
+        assert!(p.point_features(3).is_none());
+        assert_eq!(p.stats, PillarStats { points_in: 3, kept: 3, dropped_outside_grid: 0, dropped_non_finite: 0 });
+    }
+
+    #[test]
+    fn dropped_points_are_counted() {
+        let g = small_grid();
+        let points = [
+            pt(0.5, 0.5, 0.0),      // kept
+            pt(-0.1, 0.5, 0.0),     // x below
+            pt(4.0, 0.5, 0.0),      // x at the exclusive bound
+            pt(0.5, 2.5, 0.0),      // y above
+            pt(0.5, -3.0, 0.0),     // y below
+            pt(0.5, 0.5, 4.0),      // z at the exclusive bound
+            pt(0.5, 0.5, -2.5),     // z below
+            pt(f32::NAN, 0.5, 0.0), // NaN x
+            pt(0.5, f32::INFINITY, 0.0),
+            pt(0.5, 0.5, f32::NEG_INFINITY),
+            Point { intensity: f32::NAN, ..pt(0.5, 0.5, 0.0) },
+            Point { time_lag_s: f32::INFINITY, ..pt(0.5, 0.5, 0.0) },
+            pt(3.999, 1.999, -2.0), // kept: the inclusive lower z bound, last cell
+        ];
+        let p = pillarize(&points, &g).unwrap();
+        assert_eq!(p.stats, PillarStats { points_in: 13, kept: 2, dropped_outside_grid: 6, dropped_non_finite: 5 });
+        assert_eq!(p.cell_index, vec![0, 7]);
+        assert_eq!(p.features.len(), 2 * NUM_POINT_FEATURES);
+    }
+
+    #[test]
+    fn nothing_kept_is_a_typed_error_naming_the_counts() {
+        let g = GridSpec::MAP_SETTING;
+        let e = pillarize(&[], &g).unwrap_err();
+        assert_eq!(e.code(), crate::ErrorCode::InvalidArgument);
+        assert!(e.to_string().contains("0 points"), "{e}");
+        let mut points = vec![pt(f32::NAN, 0.0, 0.0); 1000];
+        points.push(pt(100.0, 0.0, 0.0));
+        let e = pillarize(&points, &g).unwrap_err().to_string();
+        assert!(e.contains("1001 points, 1000 non-finite, 1 outside"), "{e}");
+        // The pillarizer's own buffer is empty after the error, and it still works.
+        let mut pz = Pillarizer::new(g).unwrap();
+        let mut out = pillarize(&[pt(0.0, 0.0, 0.0)], &g).unwrap();
+        assert!(pz.run_into(&points, &mut out).is_err());
+        assert_eq!((out.num_points(), out.num_pillars, out.features.len()), (0, 0, 0));
+        assert_eq!(out.stats.dropped_non_finite, 1000);
+        assert_eq!(pz.run(&[pt(0.0, 0.0, 0.0)]).unwrap().num_points(), 1);
+    }
+
+    #[test]
+    fn flat_index_is_row_times_cols_plus_col_with_row_along_y() {
+        let g = GridSpec::MAP_SETTING;
+        // x = 29.9 is the last column (399); y = -14.9 is the first row (0).
+        let points = [pt(29.9, -14.9, 0.0), pt(-29.9, 14.9, 0.0), pt(0.01, 0.01, 0.0), pt(-29.9, -14.9, 0.0)];
+        let p = pillarize(&points, &g).unwrap();
+        let cols = g.cols() as i64;
+        assert_eq!(cols, 400);
+        for (point, &idx) in points.iter().zip(&p.cell_index) {
+            let (r, c) = g.cell_of(point.x_m, point.y_m, point.z_m).unwrap();
+            assert_eq!(idx, (r * g.cols() + c) as i64);
+        }
+        assert_eq!(p.cell_index, vec![399, 199 * cols, 100 * cols + 200, 0]);
+        // The cell-centre offsets agree with GridSpec::cell_centre_m.
+        let f = p.point_features(2).unwrap();
+        let (cx, cy) = g.cell_centre_m(100, 200);
+        assert!(close(f[12], 0.01 - cx) && close(f[13], 0.01 - cy) && close(f[14], 0.0));
+    }
+
+    #[test]
+    fn vehicle_setting_grids_work() {
+        for (g, cells) in [(GridSpec::VEHICLE_SETTING_1, (200, 400)), (GridSpec::VEHICLE_SETTING_2, (200, 200))] {
+            assert_eq!((g.rows(), g.cols()), cells);
+            let points: Vec<_> = (0..1000).map(|i| pt(-49.0 + 0.098 * i as f32, 24.0 - 0.048 * i as f32, 0.5)).collect();
+            let p = pillarize(&points, &g).unwrap();
+            assert_eq!(p.stats.kept, 1000);
+            let distinct: std::collections::BTreeSet<_> = p.cell_index.iter().collect();
+            assert_eq!(distinct.len(), p.num_pillars);
+            assert!(p.cell_index.iter().all(|&c| c >= 0 && (c as usize) < g.cells()));
+        }
+        let too_big = GridSpec { resolution_m: 0.001, ..GridSpec::VEHICLE_SETTING_2 };
+        assert!(Pillarizer::new(too_big).unwrap_err().to_string().contains("cells"));
+        assert!(Pillarizer::new(GridSpec { resolution_m: 0.0, ..GridSpec::MAP_SETTING }).is_err());
+    }
+
+    /// A deterministic cloud with dense pillars, spread over the map-setting grid.
+    fn cloud(n: usize, seed: u32) -> Vec<Point> {
+        let mut s = seed.wrapping_mul(2_654_435_761).wrapping_add(1);
+        let mut next = move || {
+            s ^= s << 13;
+            s ^= s >> 17;
+            s ^= s << 5;
+            s as f32 / u32::MAX as f32
+        };
+        (0..n)
+            .map(|_| {
+                // Clustered around a few spots so pillars hold many points.
+                let spot = (next() * 8.0).floor();
+                Point {
+                    x_m: -28.0 + 7.0 * spot + 0.6 * next(),
+                    y_m: -12.0 + 3.0 * spot + 0.6 * next(),
+                    z_m: -2.0 + 4.0 * next(),
+                    intensity: (next() * 255.0).floor(),
+                    time_lag_s: if next() < 0.5 { 0.0 } else { 0.05 },
+                }
+            })
+            .collect()
+    }
+
+    #[test]
+    fn floor_is_exact() {
+        for v in [0.0f32, -0.0, 0.25, 0.5, 0.999_999_94, 1.0, 1.5, 2.5, 3.0, 199.999_98, 399.5, 4_194_303.5, 8_388_607.0] {
+            let (f, i) = floor_below_2_pow_23(v);
+            assert_eq!((f, i), (v.floor(), v.floor() as u32), "{v}");
+        }
+    }
+
+    #[test]
+    fn binning_matches_grid_cell_of_exactly() {
+        // Points on and next to every cell edge of the map setting, plus a dense sweep.
+        let g = GridSpec::MAP_SETTING;
+        let mut points = Vec::new();
+        for c in 0..=g.cols() {
+            let edge = g.x_min_m + c as f32 * g.resolution_m;
+            for x in [edge, f32::from_bits(edge.to_bits() + 1), f32::from_bits(edge.to_bits().wrapping_sub(1))] {
+                points.push(pt(x, 0.07 * c as f32 - 14.0, 0.0));
+            }
+        }
+        for r in 0..=g.rows() {
+            let edge = g.y_min_m + r as f32 * g.resolution_m;
+            for y in [edge, f32::from_bits(edge.to_bits() + 1), f32::from_bits(edge.to_bits().wrapping_sub(1))] {
+                points.push(pt(0.3 * r as f32 - 29.0, y, -10.0));
+            }
+        }
+        points.extend((0..20_000).map(|i| pt(-31.0 + 0.0031 * i as f32, 15.5 - 0.00155 * i as f32, 9.999)));
+        let p = pillarize(&points, &g).unwrap();
+        let mut kept = p.cell_index.iter().zip(0..);
+        for q in &points {
+            let Some((r, c)) = g.cell_of(q.x_m, q.y_m, q.z_m) else { continue };
+            let (&idx, i) = kept.next().unwrap();
+            assert_eq!(idx, (r * g.cols() + c) as i64, "{q:?}");
+            let f = p.point_features(i).unwrap();
+            let (cx, cy) = g.cell_centre_m(r, c);
+            assert_eq!((f[0], f[12], f[13]), (q.x_m, q.x_m - cx, q.y_m - cy), "{q:?}");
+        }
+        assert!(kept.next().is_none());
+        let outside = points.iter().filter(|q| g.cell_of(q.x_m, q.y_m, q.z_m).is_none()).count();
+        assert!(outside > 100);
+        assert_eq!(p.stats.dropped_outside_grid, outside);
+    }
+
+    #[test]
+    fn reuse_gives_the_same_results_as_a_fresh_run() {
+        let g = GridSpec::MAP_SETTING;
+        let a = cloud(5000, 1);
+        let b = cloud(300, 2);
+        let fresh_a = pillarize(&a, &g).unwrap();
+        let fresh_b = pillarize(&b, &g).unwrap();
+        assert_ne!(fresh_a, fresh_b);
+        let mut pz = Pillarizer::new(g).unwrap();
+        for _ in 0..3 {
+            assert_eq!(pz.run(&a).unwrap(), &fresh_a);
+            assert_eq!(pz.run(&b).unwrap(), &fresh_b);
+        }
+        let mut out = Pillars::default();
+        pz.run_into(&b, &mut out).unwrap();
+        pz.run_into(&a, &mut out).unwrap();
+        assert_eq!(out, fresh_a);
+    }
+
+    #[test]
+    fn features_match_an_f64_reference() {
+        let g = GridSpec::MAP_SETTING;
+        let points = cloud(20_000, 3);
+        let p = pillarize(&points, &g).unwrap();
+        // Reference: per-cell sums of absolute coordinates in f64.
+        let mut sums = std::collections::HashMap::<i64, ([f64; 3], usize)>::new();
+        for (i, &cell) in p.cell_index.iter().enumerate() {
+            let f = p.point_features(i).unwrap();
+            let e = sums.entry(cell).or_default();
+            for k in 0..3 {
+                e.0[k] += f[k] as f64;
+            }
+            e.1 += 1;
+        }
+        assert_eq!(sums.len(), p.num_pillars);
+        let max_count = sums.values().map(|v| v.1).max().unwrap();
+        assert!(max_count > 100, "the test needs dense pillars, max {max_count}");
+        let mut max_err = 0f64;
+        for (i, &cell) in p.cell_index.iter().enumerate() {
+            let f = p.point_features(i).unwrap();
+            let (sum, n) = sums[&cell];
+            assert_eq!(f[COL_COUNT], n as f32);
+            for k in 0..3 {
+                let centroid = sum[k] / n as f64;
+                max_err = max_err.max((f[COL_CENTROID + k] as f64 - centroid).abs());
+                max_err = max_err.max((f[COL_FROM_CENTROID + k] as f64 - (f[k] as f64 - centroid)).abs());
+            }
+        }
+        assert!(max_err < 5e-6, "max error against f64: {max_err} m");
+    }
+}
