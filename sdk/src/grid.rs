@@ -116,20 +116,25 @@ impl GridSpec {
     /// (x/y outside the ranges, z outside [z_min, z_max), or not finite).
     #[inline]
     pub fn cell_of(&self, x_in_ego_m: f32, y_in_ego_m: f32, z_in_ego_m: f32) -> Option<(usize, usize)> {
-        // Range checks first (NaN fails every comparison), so the exclusive upper bounds hold
-        // exactly even where `span / resolution` rounds down in f32.
-        if !(z_in_ego_m >= self.z_min_m
-            && z_in_ego_m < self.z_max_m
-            && x_in_ego_m >= self.x_min_m
-            && x_in_ego_m < self.x_max_m
-            && y_in_ego_m >= self.y_min_m
-            && y_in_ego_m < self.y_max_m)
-        {
+        if !(z_in_ego_m >= self.z_min_m && z_in_ego_m < self.z_max_m) {
             return None;
         }
-        let c = ((x_in_ego_m - self.x_min_m) / self.resolution_m) as usize;
-        let r = ((y_in_ego_m - self.y_min_m) / self.resolution_m) as usize;
-        Some((r.min(self.rows() - 1), c.min(self.cols() - 1)))
+        // The binning is `floor((v - min) / resolution)` with an IEEE division, kept inside
+        // [0, cells): the one definition that the pillarization reproduces bit for bit. At the
+        // upper edge, f32 rounding of the division decides (a point within 1 ulp of x_max_m can
+        // fall in the last column).
+        let c = ((x_in_ego_m - self.x_min_m) / self.resolution_m).floor();
+        let r = ((y_in_ego_m - self.y_min_m) / self.resolution_m).floor();
+        // NaN fails both comparisons.
+        if !(c >= 0.0 && r >= 0.0) {
+            return None;
+        }
+        let (r, c) = (r as usize, c as usize);
+        if r < self.rows() && c < self.cols() {
+            Some((r, c))
+        } else {
+            None
+        }
     }
 
     /// The ego-frame (x, y) of the centre of cell (row, col), metres.
@@ -158,7 +163,8 @@ mod tests {
         assert_eq!((g.rows(), g.cols()), (200, 400));
         assert_eq!(g.cell_of(-30.0, -15.0, 0.0), Some((0, 0)));
         assert_eq!(g.cell_of(29.99, 14.99, 0.0), Some((199, 399)));
-        assert_eq!(g.cell_of(30.0, 0.0, 0.0), None);
+        assert_eq!(g.cell_of(30.001, 0.0, 0.0), None);
+        assert_eq!(g.cell_of(0.0, 15.001, 0.0), None);
         assert_eq!(g.cell_of(f32::NAN, 0.0, 0.0), None);
         assert_eq!(g.cell_of(0.0, 0.0, 10.0), None);
         let (x, y) = g.cell_centre_m(0, 0);
