@@ -1,1 +1,4 @@
 //! Training, data and ONNX export for lidar2map (Burn 0.22, CPU `flex` backend).
+
+pub mod model;
+pub mod onnx;

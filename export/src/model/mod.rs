@@ -1,0 +1,10 @@
+//! The student network (Burn): pillar encoder, BEV-FPD and their configuration.
+
+pub mod conv_bn;
+pub mod fpd;
+pub mod init;
+pub mod params;
+pub mod pillar_net;
+pub mod student;
+
+pub use student::{Student, StudentConfig, StudentFeatures, StudentWidths, PRESETS};

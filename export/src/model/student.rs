@@ -1,0 +1,299 @@
+//! The LiDAR2Map student: [`PillarNet`] followed by an [`Fpd`], and its configuration presets.
+
+use std::path::Path;
+
+use burn::prelude::*;
+use lidar2map::model_meta::map_classes;
+use lidar2map::{Error, GridSpec, Result};
+
+use super::fpd::{Fpd, FpdConfig, MAX_FPD_LAYERS};
+use super::pillar_net::{PillarNet, PillarNetConfig, POINT_FEATURE_COUNT};
+
+/// Channel widths of the student. [`StudentWidths::reference`] is the paper's network.
+#[derive(Config, Debug, PartialEq)]
+pub struct StudentWidths {
+    /// Per-point embedding / raw pillar map channels (reference 64).
+    pub point: usize,
+    /// Pillar encoder blocks 1-3 (reference 64, 128, 256).
+    pub blocks: [usize; 3],
+    /// Pillar encoder neck; the second is the BEV-FPD's input width (reference 256, 128).
+    pub neck: [usize; 2],
+    /// BEV-FPD stem (reference 64).
+    pub fpd_stem: usize,
+    /// BEV-FPD layer1..layer6 (reference 64, 128, 256, 512, 512, 512); the first
+    /// `fpd_layers` are used.
+    pub fpd_stages: [usize; 6],
+    /// BEV-FPD head's two 3x3 convolutions (reference 256, 128).
+    pub fpd_head: [usize; 2],
+}
+
+impl StudentWidths {
+    /// The reference widths of the paper and the released code.
+    pub fn reference() -> Self {
+        StudentWidths {
+            point: 64,
+            blocks: [64, 128, 256],
+            neck: [256, 128],
+            fpd_stem: 64,
+            fpd_stages: [64, 128, 256, 512, 512, 512],
+            fpd_head: [256, 128],
+        }
+    }
+
+    /// Reduced widths for 2-core CPU demos and tests: about half the reference in the pillar
+    /// encoder and the first two BEV-FPD stages, a quarter beyond.
+    pub fn cpu_small() -> Self {
+        StudentWidths {
+            point: 32,
+            blocks: [32, 64, 128],
+            neck: [96, 64],
+            fpd_stem: 32,
+            fpd_stages: [32, 64, 96, 128, 128, 128],
+            fpd_head: [64, 32],
+        }
+    }
+
+    fn all(&self) -> impl Iterator<Item = usize> + '_ {
+        [self.point, self.fpd_stem]
+            .into_iter()
+            .chain(self.blocks)
+            .chain(self.neck)
+            .chain(self.fpd_stages)
+            .chain(self.fpd_head)
+    }
+}
+
+/// Configuration of a [`Student`]; saved as JSON next to its weights.
+#[derive(Config, Debug)]
+pub struct StudentConfig {
+    /// The BEV grid of the input pillars and of the output logits.
+    pub grid: GridSpec,
+    /// Class names, background first.
+    pub classes: Vec<String>,
+    /// Number of BEV-FPD stages used, 1..=6 (the reference uses 2, 3, 4 or 6).
+    pub fpd_layers: usize,
+    /// Channel widths.
+    pub widths: StudentWidths,
+}
+
+impl StudentConfig {
+    /// The paper's map setting: 0.15 m cells over 60 m x 30 m (200 x 400), 4 map classes,
+    /// 6-layer BEV-FPD (about 39.9M parameters).
+    pub fn map_setting() -> Self {
+        StudentConfig::new(GridSpec::MAP_SETTING, map_classes(), 6, StudentWidths::reference())
+    }
+
+    /// Vehicle setting 1: 100 m x 50 m at 0.25 m (200 x 400), background + vehicle,
+    /// 3-layer BEV-FPD.
+    pub fn vehicle_setting_1() -> Self {
+        StudentConfig::new(GridSpec::VEHICLE_SETTING_1, vehicle_classes(), 3, StudentWidths::reference())
+    }
+
+    /// Vehicle setting 2: 100 m x 100 m at 0.5 m (200 x 200), background + vehicle, 3-layer
+    /// BEV-FPD: the paper's 8.8M-parameter PointPillars student.
+    pub fn vehicle_setting_2() -> Self {
+        StudentConfig::new(GridSpec::VEHICLE_SETTING_2, vehicle_classes(), 3, StudentWidths::reference())
+    }
+
+    /// A small model for 2-core CPUs (demo, tests): the map setting's 60 m x 30 m extent at
+    /// 0.3 m (200 x 100 cells, a quarter of the map setting's cells), the 4 map classes,
+    /// [`StudentWidths::cpu_small`] and a 3-layer BEV-FPD (layer3 at 1/8 resolution still sees
+    /// about 10 m).
+    pub fn cpu_small() -> Self {
+        let grid = GridSpec { resolution_m: 0.3, ..GridSpec::MAP_SETTING };
+        StudentConfig::new(grid, map_classes(), 3, StudentWidths::cpu_small())
+    }
+
+    /// A preset by name: `cpu_small`, `map_setting`, `vehicle_setting_1`, `vehicle_setting_2`.
+    pub fn preset(name: &str) -> Result<Self> {
+        match name {
+            "cpu_small" => Ok(Self::cpu_small()),
+            "map_setting" => Ok(Self::map_setting()),
+            "vehicle_setting_1" => Ok(Self::vehicle_setting_1()),
+            "vehicle_setting_2" => Ok(Self::vehicle_setting_2()),
+            other => Err(Error::InvalidArgument(format!(
+                "unknown student preset `{other}`: expected one of {}",
+                PRESETS.join(", ")
+            ))),
+        }
+    }
+
+    /// Checks the grid, the class list, the number of FPD layers and the widths.
+    pub fn validate(&self) -> Result<()> {
+        self.grid.validate()?;
+        if self.classes.len() < 2 {
+            return Err(Error::InvalidArgument(format!(
+                "student config classes: expected at least 2 names, found {}",
+                self.classes.len()
+            )));
+        }
+        if !(1..=MAX_FPD_LAYERS).contains(&self.fpd_layers) {
+            return Err(Error::InvalidArgument(format!(
+                "student config fpd_layers: expected 1..={MAX_FPD_LAYERS}, found {}",
+                self.fpd_layers
+            )));
+        }
+        if self.widths.all().any(|w| w == 0 || w > 4096) {
+            return Err(Error::InvalidArgument(format!(
+                "student config widths: expected every width in 1..=4096, found {:?}",
+                self.widths
+            )));
+        }
+        Ok(())
+    }
+
+    /// Reads a config saved by [`Config::save`] and validates it.
+    pub fn load_checked(path: &Path) -> Result<Self> {
+        let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+        let config: StudentConfig = serde_json::from_str(&text)
+            .map_err(|e| Error::format(path, format!("student config JSON: {e}")))?;
+        config.validate()?;
+        Ok(config)
+    }
+
+    /// Writes the config as JSON to `path`.
+    pub fn save_checked(&self, path: &Path) -> Result<()> {
+        self.save(path).map_err(|e| Error::io(path, e))
+    }
+
+    /// Creates the student on `device` with Burn's default initializers.
+    pub fn init(&self, device: &Device) -> Result<Student> {
+        self.validate()?;
+        let (rows, cols) = (self.grid.rows(), self.grid.cols());
+        let w = &self.widths;
+        let pillars = PillarNetConfig::new(rows, cols)
+            .with_point_channels(w.point)
+            .with_block_channels(w.blocks)
+            .with_neck_channels(w.neck)
+            .init(device);
+        let fpd = FpdConfig::new(
+            w.neck[1],
+            self.classes.len(),
+            rows,
+            cols,
+            w.fpd_stages[..self.fpd_layers].to_vec(),
+        )
+        .with_stem_channels(w.fpd_stem)
+        .with_head_channels(w.fpd_head)
+        .init(device);
+        Ok(Student { pillars, fpd })
+    }
+}
+
+/// Names accepted by [`StudentConfig::preset`].
+pub const PRESETS: [&str; 4] = ["cpu_small", "map_setting", "vehicle_setting_1", "vehicle_setting_2"];
+
+/// The vehicle-segmentation class names.
+pub fn vehicle_classes() -> Vec<String> {
+    vec!["background".to_string(), "vehicle".to_string()]
+}
+
+/// Everything [`Student::forward_with_features`] returns.
+#[derive(Debug, Clone)]
+pub struct StudentFeatures {
+    /// The raw scatter-mean pillar map, `[batch, point_channels, rows, cols]`.
+    pub pillar_bev: Tensor<4>,
+    /// The BEV-FPD's input (the pillar encoder's output), `[batch, neck[1], rows, cols]`.
+    pub fpd_input: Tensor<4>,
+    /// The BEV-FPD stem's output then each stage's output, at their own resolutions.
+    pub fpd_levels: Vec<Tensor<4>>,
+    /// Class logits, `[batch, classes, rows, cols]` (no softmax).
+    pub logits: Tensor<4>,
+}
+
+/// The student network: pillar encoder + BEV-FPD.
+#[derive(Module, Debug)]
+pub struct Student {
+    /// The pillar encoder.
+    pub pillars: PillarNet,
+    /// The BEV feature pyramid decoder.
+    pub fpd: Fpd,
+}
+
+impl Student {
+    /// Class logits of one frame (the exported graph).
+    ///
+    /// # Shapes
+    /// - `point_features`: `[N, 15]`
+    /// - `cell_index`: `[N, 1]`, flat `row * cols + col`
+    /// - output: `[1, classes, rows, cols]`
+    pub fn forward(&self, point_features: Tensor<2>, cell_index: Tensor<2, Int>) -> Tensor<4> {
+        let bev = self.pillars.forward(point_features, cell_index);
+        self.fpd.forward(bev.bev).logits
+    }
+
+    /// Logits and intermediate features of `batch` frames (training, distillation).
+    ///
+    /// # Shapes
+    /// - `point_features`: `[N, 15]` (all frames' points concatenated)
+    /// - `cell_index`: `[N, 1]`, `frame * rows * cols + row * cols + col`
+    /// - output: see [`StudentFeatures`]
+    pub fn forward_with_features(
+        &self,
+        point_features: Tensor<2>,
+        cell_index: Tensor<2, Int>,
+        batch: usize,
+    ) -> StudentFeatures {
+        let bev = self.pillars.forward_batch(point_features, cell_index, batch);
+        let fpd = self.fpd.forward(bev.bev.clone());
+        StudentFeatures {
+            pillar_bev: bev.pillar_bev,
+            fpd_input: bev.bev,
+            fpd_levels: fpd.levels,
+            logits: fpd.logits,
+        }
+    }
+
+    /// Grid rows and columns of the output.
+    pub fn grid_shape(&self) -> (usize, usize) {
+        (self.pillars.rows, self.pillars.cols)
+    }
+
+    /// Runs [`Student::forward`] on host data: `point_features` row-major `[N, 15]`,
+    /// `cell_index` `[N]`. Returns the logits row-major `[classes, rows, cols]`.
+    ///
+    /// Errors when the lengths disagree, N is 0, a feature is not finite or an index is
+    /// outside the grid.
+    pub fn forward_host(
+        &self,
+        point_features: &[f32],
+        cell_index: &[i64],
+        device: &Device,
+    ) -> Result<Vec<f32>> {
+        let n = cell_index.len();
+        if n == 0 || point_features.len() != n * POINT_FEATURE_COUNT {
+            return Err(Error::InvalidArgument(format!(
+                "point_features: expected {} x {POINT_FEATURE_COUNT} values for {n} cell indices (N >= 1), found {}",
+                n,
+                point_features.len()
+            )));
+        }
+        if let Some(i) = point_features.iter().position(|v| !v.is_finite()) {
+            return Err(Error::InvalidArgument(format!(
+                "point_features: value {i} (point {}, feature {}) is not finite",
+                i / POINT_FEATURE_COUNT,
+                i % POINT_FEATURE_COUNT
+            )));
+        }
+        let (rows, cols) = self.grid_shape();
+        let cells = (rows * cols) as i64;
+        if let Some(i) = cell_index.iter().position(|&c| !(0..cells).contains(&c)) {
+            return Err(Error::InvalidArgument(format!(
+                "point_cell_index: index {i} is {}, expected 0..{cells}",
+                cell_index[i]
+            )));
+        }
+        let features = Tensor::<2>::from_data(
+            TensorData::new(point_features.to_vec(), [n, POINT_FEATURE_COUNT]),
+            device,
+        );
+        let index = Tensor::<2, Int>::from_data(
+            TensorData::new(cell_index.to_vec(), [n, 1]),
+            (device, burn::tensor::DType::I64),
+        );
+        self.forward(features, index)
+            .into_data()
+            .try_into_vec::<f32>()
+            .map_err(|e| Error::Internal(format!("reading logits: {e:?}")))
+    }
+}
