@@ -1,4 +1,10 @@
 //! Training, data and ONNX export for lidar2map (Burn 0.22, CPU `flex` backend).
+//!
+//! - [`model`]: the student network (pillar encoder + BEV-FPD) and its configurations;
+//! - [`onnx`]: export to the ONNX contract of `lidar2map::model_meta`, FP16, verification.
+
+/// The Burn version this crate is built on, for dependants that need tensors or devices.
+pub use burn;
 
 pub mod model;
 pub mod onnx;

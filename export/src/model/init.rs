@@ -7,7 +7,8 @@ use burn::prelude::*;
 /// Re-initialises every float tensor of `module` from `seed`, keyed by the tensor's path, so the
 /// result does not depend on traversal order or on other users of Burn's RNG.
 ///
-/// - convolution / linear weights: He-normal, `std = sqrt(2 / fan_in)`;
+/// - convolution weights: He-normal, `std = sqrt(2 / fan_in)`; linear (point layer) weights a
+///   tenth of that, as its inputs are raw metres;
 /// - biases, batch-norm `beta` and `running_mean`: uniform in `[-0.1, 0.1)`;
 /// - batch-norm `gamma`: uniform in `[0.8, 1.2)`; `running_var`: uniform in `[0.5, 1.5)`.
 ///
@@ -46,7 +47,9 @@ impl ModuleMapper for SeededInit {
                     (0..count).map(|_| (rng.normal() * std) as f32).collect()
                 }
                 ("weight", 2) => {
-                    let std = (2.0 / dims[0].max(1) as f64).sqrt();
+                    // The point layer reads raw metres (|x| up to ~50): a tenth of He's scale
+                    // keeps the embeddings, and so the logits, near unit scale.
+                    let std = 0.1 * (2.0 / dims[0].max(1) as f64).sqrt();
                     (0..count).map(|_| (rng.normal() * std) as f32).collect()
                 }
                 ("gamma", _) => (0..count).map(|_| rng.uniform(0.8, 1.2)).collect(),

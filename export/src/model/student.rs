@@ -297,3 +297,158 @@ impl Student {
             .map_err(|e| Error::Internal(format!("reading logits: {e:?}")))
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::model::init::reinit_deterministic;
+    use crate::model::params::{trainable_params, trainable_params_by_module};
+
+    fn report(name: &str, config: &StudentConfig) -> usize {
+        let model = config.init(&Device::flex()).unwrap();
+        let total = trainable_params(&model);
+        println!("{name}: {total} trainable parameters");
+        for (module, count) in trainable_params_by_module(&model, 2) {
+            println!("  {module:<24} {count:>10}");
+        }
+        total
+    }
+
+    #[test]
+    fn parameter_counts_match_the_paper() {
+        let vehicle =
+            report("vehicle_setting_2 (PointPillars + 3-layer BEV-FPD)", &StudentConfig::vehicle_setting_2());
+        let map = report("map_setting (6-layer BEV-FPD)", &StudentConfig::map_setting());
+        let within = |n: usize, target: f64| ((n as f64 - target) / target).abs() <= 0.05;
+        assert!(
+            within(vehicle, 8.8e6),
+            "vehicle setting 2 student has {vehicle} parameters, expected 8.8M +-5%"
+        );
+        assert!(within(map, 39.9e6), "map student has {map} parameters, expected 39.9M +-5%");
+        // Setting 1 differs from setting 2 only in the grid and classes.
+        let v1 = trainable_params(&StudentConfig::vehicle_setting_1().init(&Device::flex()).unwrap());
+        assert_eq!(v1, vehicle);
+    }
+
+    fn points(n: usize, cells: usize, batch: usize) -> (Tensor<2>, Tensor<2, Int>) {
+        let device = Device::flex();
+        let features: Vec<f32> = (0..n * 15).map(|i| ((i * 37 % 101) as f32 - 50.0) * 0.05).collect();
+        let index: Vec<i64> = (0..n).map(|i| ((i * 7919) % (cells * batch)) as i64).collect();
+        (
+            Tensor::from_data(TensorData::new(features, [n, 15]), &device),
+            Tensor::from_data(TensorData::new(index, [n, 1]), (&device, burn::tensor::DType::I64)),
+        )
+    }
+
+    #[test]
+    fn cpu_small_shapes() {
+        let config = StudentConfig::cpu_small();
+        let (rows, cols) = (config.grid.rows(), config.grid.cols());
+        assert_eq!((rows, cols), (100, 200));
+        let model = config.init(&Device::flex()).unwrap();
+        let w = StudentWidths::cpu_small();
+        for batch in [1, 2] {
+            let (f, i) = points(3000, rows * cols, batch);
+            let out = model.forward_with_features(f, i, batch);
+            assert_eq!(out.pillar_bev.dims(), [batch, w.point, rows, cols]);
+            assert_eq!(out.fpd_input.dims(), [batch, w.neck[1], rows, cols]);
+            let levels: Vec<[usize; 4]> = out.fpd_levels.iter().map(|t| t.dims()).collect();
+            assert_eq!(
+                levels,
+                vec![
+                    [batch, w.fpd_stem, 50, 100],
+                    [batch, w.fpd_stages[0], 50, 100],
+                    [batch, w.fpd_stages[1], 25, 50],
+                    [batch, w.fpd_stages[2], 13, 25],
+                ]
+            );
+            assert_eq!(out.logits.dims(), [batch, 4, rows, cols]);
+        }
+        let (f, i) = points(10, rows * cols, 1);
+        assert_eq!(model.forward(f, i).dims(), [1, 4, rows, cols]);
+    }
+
+    #[test]
+    fn scatter_mean_averages_points_per_cell() {
+        let config = StudentConfig::cpu_small();
+        let model = reinit_deterministic(config.init(&Device::flex()).unwrap(), 3);
+        let cols = config.grid.cols();
+        // Two points in cell (2, 3), one in cell (0, 0): the map holds their mean embeddings.
+        let (f, _) = points(3, 1, 1);
+        let device = Device::flex();
+        let index = Tensor::<2, Int>::from_data(
+            TensorData::new(vec![(2 * cols + 3) as i64, (2 * cols + 3) as i64, 0], [3, 1]),
+            (&device, burn::tensor::DType::I64),
+        );
+        let embed = burn::tensor::activation::relu(
+            model.pillars.point_bn.forward(model.pillars.point_linear.forward(f.clone())),
+        );
+        let bev = model.forward_with_features(f, index, 1).pillar_bev;
+        let e: Vec<f32> = embed.into_data().try_into_vec().unwrap();
+        let c = config.widths.point;
+        for ch in 0..c {
+            let mean = bev.clone().slice([0..1, ch..ch + 1, 2..3, 3..4]).into_scalar::<f32>();
+            assert!((mean - 0.5 * (e[ch] + e[c + ch])).abs() < 1e-5);
+            let single = bev.clone().slice([0..1, ch..ch + 1, 0..1, 0..1]).into_scalar::<f32>();
+            assert!((single - e[2 * c + ch]).abs() < 1e-5);
+        }
+        let empty = bev.slice([0..1, 0..c, 5..6, 7..8]).abs().sum().into_scalar::<f32>();
+        assert_eq!(empty, 0.0);
+    }
+
+    #[test]
+    fn config_json_round_trip_and_validation() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("student.config.json");
+        for name in PRESETS {
+            let config = StudentConfig::preset(name).unwrap();
+            config.save_checked(&path).unwrap();
+            let back = StudentConfig::load_checked(&path).unwrap();
+            assert_eq!(serde_json::to_string(&back).unwrap(), serde_json::to_string(&config).unwrap());
+        }
+        let e = StudentConfig::preset("huge").unwrap_err().to_string();
+        assert!(e.contains("huge") && e.contains("cpu_small"), "{e}");
+        let mut bad = StudentConfig::cpu_small();
+        bad.fpd_layers = 7;
+        let e = bad.validate().unwrap_err().to_string();
+        assert!(e.contains("fpd_layers") && e.contains("found 7"), "{e}");
+        let mut bad = StudentConfig::cpu_small();
+        bad.classes.truncate(1);
+        assert!(bad.init(&Device::flex()).is_err());
+        std::fs::write(&path, "{\"grid\": 3}").unwrap();
+        let e = StudentConfig::load_checked(&path).unwrap_err().to_string();
+        assert!(e.contains("student.config.json"), "{e}");
+    }
+
+    #[test]
+    fn forward_host_rejects_bad_input() {
+        let config = StudentConfig::cpu_small();
+        let model = config.init(&Device::flex()).unwrap();
+        let device = Device::flex();
+        let cells = config.grid.cells() as i64;
+        let e = model.forward_host(&[0.0; 15], &[cells], &device).unwrap_err().to_string();
+        assert!(e.contains("point_cell_index") && e.contains(&cells.to_string()), "{e}");
+        let e = model.forward_host(&[0.0; 14], &[0], &device).unwrap_err().to_string();
+        assert!(e.contains("point_features"), "{e}");
+        let mut nan = [0.0f32; 15];
+        nan[4] = f32::NAN;
+        let e = model.forward_host(&nan, &[0], &device).unwrap_err().to_string();
+        assert!(e.contains("feature 4"), "{e}");
+        assert!(model.forward_host(&[], &[], &device).is_err());
+        assert_eq!(model.forward_host(&[0.5; 15], &[cells - 1], &device).unwrap().len(), 4 * cells as usize);
+    }
+
+    #[test]
+    fn seeded_init_is_deterministic() {
+        let config = StudentConfig::cpu_small();
+        let values = |seed| {
+            let m = reinit_deterministic(config.init(&Device::flex()).unwrap(), seed);
+            let w: Vec<f32> = m.fpd.head1.conv.weight.val().into_data().try_into_vec().unwrap();
+            let v: Vec<f32> = m.pillars.point_bn.running_var.value().into_data().try_into_vec().unwrap();
+            (w, v)
+        };
+        assert_eq!(values(5), values(5));
+        assert_ne!(values(5).0, values(6).0);
+        assert!(values(5).1.iter().all(|v| (0.5..1.5).contains(v)));
+    }
+}

@@ -61,6 +61,7 @@ pub fn export_student(model: &Student, meta_base: &ModelMeta, out_dir: &Path) ->
     }
     let mut proto = capture::capture_student(model)?;
     rewrite::set_contract_names(&mut proto)?;
+    rewrite::canonicalize_names(&mut proto)?;
     rewrite::resize_full_rank(&mut proto)?;
 
     let mut fp16 = proto.clone();
@@ -119,4 +120,97 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     let tmp = PathBuf::from(tmp);
     std::fs::write(&tmp, bytes).map_err(|e| Error::io(&tmp, e))?;
     std::fs::rename(&tmp, path).map_err(|e| Error::io(path, e))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::graph::{FLOAT, FLOAT16, INT64};
+    use super::*;
+    use lidar2map::model_meta::{INPUT_POINT_CELL_INDEX, INPUT_POINT_FEATURES, OUTPUT_LOGITS};
+
+    fn read(path: &Path) -> ModelProto {
+        ModelProto::parse_from_bytes(&std::fs::read(path).unwrap()).unwrap()
+    }
+
+    #[test]
+    fn export_is_deterministic_and_follows_the_contract() {
+        let config = StudentConfig::cpu_small();
+        let (a, b) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+        let first = export_untrained(&config, 11, a.path()).unwrap();
+        let second = export_untrained(&config, 11, b.path()).unwrap();
+        for (x, y) in [(&first.fp32, &second.fp32), (&first.fp16, &second.fp16)] {
+            assert_eq!(std::fs::read(x).unwrap(), std::fs::read(y).unwrap(), "{} differs", x.display());
+        }
+        let other = export_untrained(&config, 12, b.path()).unwrap();
+        assert_ne!(std::fs::read(&first.fp32).unwrap(), std::fs::read(&other.fp32).unwrap());
+        assert_eq!(StudentConfig::load_checked(&a.path().join(CONFIG_FILE)).unwrap().fpd_layers, 3);
+
+        for (path, float, precision) in [(&first.fp32, FLOAT, "fp32"), (&first.fp16, FLOAT16, "fp16")] {
+            let model = read(path);
+            let g = model.graph.as_ref().unwrap();
+            let io: Vec<(&str, i32)> = g
+                .input
+                .iter()
+                .chain(g.output.iter())
+                .map(|v| (v.name.as_str(), v.type_.tensor_type().elem_type))
+                .collect();
+            assert_eq!(
+                io,
+                vec![(INPUT_POINT_FEATURES, float), (INPUT_POINT_CELL_INDEX, INT64), (OUTPUT_LOGITS, float)]
+            );
+            let props: std::collections::HashMap<_, _> =
+                model.metadata_props.iter().map(|p| (p.key.clone(), p.value.clone())).collect();
+            let meta = ModelMeta::from_props(path, &props).unwrap();
+            assert_eq!(meta.precision.as_str(), precision);
+            assert_eq!(meta.checkpoint, "untrained-seed11");
+            // No large constant zero initializer is left; Resize is in the full-rank form.
+            assert!(g.initializer.iter().all(
+                |t| graph::element_count(t) < MIN_ZEROS_TO_CONSTANT || t.raw_data.iter().any(|&b| b != 0)
+            ));
+            assert!(g.node.iter().any(|n| n.op_type == "ConstantOfShape"));
+            for n in g.node.iter().filter(|n| n.op_type == "Resize") {
+                assert!(graph::attribute(n, "axes").is_none(), "{}", n.name);
+            }
+        }
+    }
+
+    #[test]
+    fn fp16_keeps_the_scatter_mean_in_fp32() {
+        let config = StudentConfig::cpu_small();
+        let dir = tempfile::tempdir().unwrap();
+        let out = export_untrained(&config, 1, dir.path()).unwrap();
+        let model = read(&out.fp16);
+        let g = model.graph.as_ref().unwrap();
+        let types = graph::value_types(g).unwrap();
+        let scatters: Vec<_> = g.node.iter().filter(|n| n.op_type == "ScatterElements").collect();
+        assert_eq!(scatters.len(), 2);
+        for n in &scatters {
+            assert_eq!(types[&n.input[0]], FLOAT, "scatter data");
+            assert_eq!(types[&n.input[2]], FLOAT, "scatter updates");
+            assert_eq!(types[&n.output[0]], FLOAT);
+        }
+        let div = g.node.iter().find(|n| n.op_type == "Div").unwrap();
+        assert_eq!(types[&div.output[0]], FLOAT, "the mean is computed in fp32");
+        assert!(g.node.iter().filter(|n| n.op_type == "Conv").all(|n| types[&n.output[0]] == FLOAT16));
+        let f32_weights: usize =
+            g.initializer.iter().filter(|t| t.data_type == FLOAT).map(graph::element_count).sum();
+        assert!(f32_weights < 16, "{f32_weights} float32 initializer elements remain");
+        let fp32_size = std::fs::metadata(&out.fp32).unwrap().len();
+        let fp16_size = std::fs::metadata(&out.fp16).unwrap().len();
+        assert!(fp16_size * 10 < fp32_size * 6, "fp16 {fp16_size} B vs fp32 {fp32_size} B");
+    }
+
+    #[test]
+    fn export_rejects_metadata_of_another_model() {
+        let config = StudentConfig::cpu_small();
+        let model = untrained_student(&config, 1).unwrap();
+        let dir = tempfile::tempdir().unwrap();
+        let mut meta = meta_for(&StudentConfig::map_setting(), "x");
+        let e = export_student(&model, &meta, dir.path()).unwrap_err().to_string();
+        assert!(e.contains("grid") && e.contains("100 x 200"), "{e}");
+        meta.grid = config.grid;
+        meta.classes.pop();
+        let e = export_student(&model, &meta, dir.path()).unwrap_err().to_string();
+        assert!(e.contains("classes") && e.contains("found 3"), "{e}");
+    }
 }

@@ -186,3 +186,50 @@ fn channels_of(graph: &GraphProto, name: &str, depth: usize) -> Result<i64> {
         _ => Err(fail()),
     }
 }
+
+/// Renames the exporter's id-based names (`tensor_<id>`, ids count across captures in one
+/// process) to names numbered in graph order (`t<k>`), and sorts the initializers by name, so
+/// an export's bytes depend only on the model.
+pub fn canonicalize_names(model: &mut ModelProto) -> Result<()> {
+    let graph = graph::graph_mut(model)?;
+    let automatic = |name: &str| name.starts_with("tensor_");
+    let mut map: std::collections::BTreeMap<String, String> = std::collections::BTreeMap::new();
+    let mut next = 0usize;
+    let mut assign = |name: &str, map: &mut std::collections::BTreeMap<String, String>| {
+        if automatic(name) && !map.contains_key(name) {
+            map.insert(name.to_string(), format!("t{next}"));
+            next += 1;
+        }
+    };
+    for n in &graph.node {
+        for name in n.input.iter().chain(n.output.iter()) {
+            assign(name, &mut map);
+        }
+    }
+    for init in &graph.initializer {
+        assign(&init.name, &mut map);
+    }
+    if let Some(clash) = map.values().find(|new| name_in_use(graph, new)) {
+        return Err(Error::Internal(format!("canonical name {clash} is already used by the exported graph")));
+    }
+    let rename = |name: &mut String| {
+        if let Some(new) = map.get(name.as_str()) {
+            *name = new.clone();
+        }
+    };
+    for (i, n) in graph.node.iter_mut().enumerate() {
+        n.input.iter_mut().chain(n.output.iter_mut()).for_each(rename);
+        if automatic(&n.name) {
+            n.name = format!("n{i}_{}", n.op_type);
+        }
+    }
+    graph.initializer.iter_mut().for_each(|t| rename(&mut t.name));
+    graph
+        .input
+        .iter_mut()
+        .chain(graph.output.iter_mut())
+        .chain(graph.value_info.iter_mut())
+        .for_each(|v| rename(&mut v.name));
+    graph.initializer.sort_by(|a, b| a.name.cmp(&b.name));
+    Ok(())
+}
