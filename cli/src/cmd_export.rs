@@ -9,7 +9,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 use lidar2map::{Error, Result};
 use lidar2map_export::model::params::trainable_params;
 use lidar2map_export::model::StudentConfig;
-use lidar2map_export::onnx::export_untrained;
+use lidar2map_export::onnx::{export_with_config, untrained_student};
 
 /// Arguments of `lidar2map export`.
 #[derive(Debug, Args)]
@@ -55,8 +55,9 @@ pub fn run(args: &ExportArgs) -> Result<()> {
         config.fpd_layers
     ));
     let start = Instant::now();
-    let params = trainable_params(&lidar2map_export::onnx::untrained_student(&config, args.seed)?);
-    let out = export_untrained(&config, args.seed, &args.out)?;
+    let model = untrained_student(&config, args.seed)?;
+    let params = trainable_params(&model);
+    let out = export_with_config(&model, &config, &format!("untrained-seed{}", args.seed), &args.out)?;
     spinner.finish_and_clear();
     let size = |p: &PathBuf| std::fs::metadata(p).map(|m| m.len()).unwrap_or(0);
     println!(

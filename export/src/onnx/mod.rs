@@ -103,7 +103,18 @@ pub fn untrained_student(config: &StudentConfig, seed: u64) -> Result<Student> {
 /// same config and seed give identical bytes.
 pub fn export_untrained(config: &StudentConfig, seed: u64, out_dir: &Path) -> Result<ExportedModels> {
     let model = untrained_student(config, seed)?;
-    let out = export_student(&model, &meta_for(config, &format!("untrained-seed{seed}")), out_dir)?;
+    export_with_config(&model, config, &format!("untrained-seed{seed}"), out_dir)
+}
+
+/// Exports `model` (built from `config`) with [`meta_for`]`(config, checkpoint)` and writes
+/// the config beside the models as [`CONFIG_FILE`].
+pub fn export_with_config(
+    model: &Student,
+    config: &StudentConfig,
+    checkpoint: &str,
+    out_dir: &Path,
+) -> Result<ExportedModels> {
+    let out = export_student(model, &meta_for(config, checkpoint), out_dir)?;
     let config_path = out_dir.join(CONFIG_FILE);
     write_atomic(&config_path, serde_json::to_string_pretty(config).unwrap_or_default().as_bytes())?;
     Ok(out)
