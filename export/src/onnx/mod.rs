@@ -224,4 +224,21 @@ mod tests {
         let e = export_student(&model, &meta, dir.path()).unwrap_err().to_string();
         assert!(e.contains("classes") && e.contains("found 3"), "{e}");
     }
+
+    #[test]
+    fn burn_onnx_importer_reads_the_export() {
+        // burn-onnx's importer front end rejects the exporter's `Resize` `axes` form; the
+        // full-rank rewrite makes both files importable (a ModelGen build of the FP32 file
+        // was also compiled and matched ONNX Runtime, see the project notes).
+        let dir = tempfile::tempdir().unwrap();
+        let out = export_untrained(&StudentConfig::cpu_small(), 2, dir.path()).unwrap();
+        for path in [&out.fp32, &out.fp16] {
+            let graph = onnx_ir::OnnxGraphBuilder::new()
+                .parse_file(path)
+                .unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+            let names: Vec<&str> = graph.inputs.iter().map(|i| i.name.as_str()).collect();
+            assert_eq!(names, [INPUT_POINT_FEATURES, INPUT_POINT_CELL_INDEX]);
+            assert_eq!(graph.outputs.len(), 1, "{}", path.display());
+        }
+    }
 }
