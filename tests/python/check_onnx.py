@@ -63,7 +63,11 @@ def main():
     parser.add_argument("--threads", type=int, default=2)
     args = parser.parse_args()
 
-    model = onnx.load(args.model)
+    try:
+        model = onnx.load(args.model)
+    except Exception as e:  # unreadable file or corrupt protobuf
+        print(f"{args.model}: not a readable ONNX model: {e}", file=sys.stderr)
+        return 1
     try:
         onnx.checker.check_model(model, full_check=True)
     except Exception as e:  # the checker raises several exception types

@@ -12,7 +12,7 @@ use std::collections::{BTreeMap, BTreeSet};
 use lidar2map::{Error, Result};
 use onnx_ir::{ModelProto, NodeProto, TensorProto};
 
-use super::graph::{self, attribute, consumers, int_attribute, is_float, node, value_types, FLOAT, FLOAT16};
+use super::graph::{self, consumers, int_attribute, is_float, node, value_types, FLOAT, FLOAT16};
 
 /// Operators always kept in float32.
 pub const FP32_OPS: [&str; 1] = ["ScatterElements"];
@@ -165,22 +165,15 @@ pub fn convert_to_fp16(model: &mut ModelProto) -> Result<Fp16Report> {
 /// A float16 node producing float values: `Cast` to float and float `ConstantOfShape`
 /// values are retargeted to float16.
 fn retarget_float_outputs(n: &mut NodeProto) -> Result<()> {
-    match n.op_type.as_str() {
-        "Cast" => {
-            if let Some(to) = n.attribute.iter_mut().find(|a| a.name == "to") {
-                if to.i == FLOAT as i64 {
-                    to.i = FLOAT16 as i64;
-                }
-            }
+    let is_cast = n.op_type == "Cast";
+    let is_constant = n.op_type == "ConstantOfShape";
+    for a in n.attribute.iter_mut() {
+        if is_cast && a.name == "to" && a.i == FLOAT as i64 {
+            a.i = FLOAT16 as i64;
         }
-        "ConstantOfShape" => {
-            if attribute(n, "value").and_then(|a| a.t.as_ref()).is_some_and(|t| t.data_type == FLOAT) {
-                if let Some(value) = n.attribute.iter_mut().find(|a| a.name == "value") {
-                    to_fp16_tensor(value.t.mut_or_insert_default())?;
-                }
-            }
+        if is_constant && a.name == "value" && a.t.as_ref().is_some_and(|t| t.data_type == FLOAT) {
+            to_fp16_tensor(a.t.mut_or_insert_default())?;
         }
-        _ => {}
     }
     Ok(())
 }
@@ -191,7 +184,7 @@ pub fn to_fp16_tensor(tensor: &mut TensorProto) -> Result<()> {
         return Err(Error::Internal(format!("tensor {} is not FLOAT", tensor.name)));
     }
     let values: Vec<f32> = if !tensor.raw_data.is_empty() {
-        if tensor.raw_data.len() % 4 != 0 {
+        if !tensor.raw_data.len().is_multiple_of(4) {
             return Err(Error::Internal(format!(
                 "tensor {}: raw_data length not a multiple of 4",
                 tensor.name
