@@ -10,8 +10,11 @@ use lidar2map_benches::lidar_pattern::spinning_lidar_sweep;
 
 fn bench(c: &mut Criterion) {
     let clouds: Vec<_> = (0..3).map(|i| spinning_lidar_sweep(35_000, 32, 1.84, 11 + i)).collect();
-    let ego_from_sensor = Pose::from_translation_quaternion([0.94, 0.0, 1.84], [0.7071, 0.0, 0.0, -0.7071])
-        .expect("a valid extrinsic");
+    let ego_from_sensor = Pose::from_translation_quaternion(
+        [0.94, 0.0, 1.84],
+        [std::f64::consts::FRAC_1_SQRT_2, 0.0, 0.0, -std::f64::consts::FRAC_1_SQRT_2],
+    )
+    .expect("a valid extrinsic");
     // The vehicle drives at 10 m/s and turns slightly; sweeps are 50 ms apart; the log's origin
     // is kilometres away, as in nuScenes.
     let sweeps: Vec<Sweep<'_>> = clouds
