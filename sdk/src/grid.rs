@@ -116,7 +116,13 @@ impl GridSpec {
     /// (x/y outside the ranges, z outside [z_min, z_max), or not finite).
     #[inline]
     pub fn cell_of(&self, x_in_ego_m: f32, y_in_ego_m: f32, z_in_ego_m: f32) -> Option<(usize, usize)> {
-        if !(z_in_ego_m >= self.z_min_m && z_in_ego_m < self.z_max_m) {
+        // The explicit upper bounds matter: in f32, (30 - -30) / 0.15 = 399.99997, so the
+        // division alone would put x = x_max_m into the last column.
+        if !(z_in_ego_m >= self.z_min_m
+            && z_in_ego_m < self.z_max_m
+            && x_in_ego_m < self.x_max_m
+            && y_in_ego_m < self.y_max_m)
+        {
             return None;
         }
         let c = ((x_in_ego_m - self.x_min_m) / self.resolution_m).floor();
