@@ -125,10 +125,8 @@ impl GridSpec {
         {
             return None;
         }
-        // The binning is `floor((v - min) / resolution)` with an IEEE division, kept inside
-        // [0, cells): the one definition that the pillarization reproduces bit for bit. At the
-        // upper edge, f32 rounding of the division decides (a point within 1 ulp of x_max_m can
-        // fall in the last column).
+        // The binning is `floor((v - min) / resolution)` with an IEEE division: the one
+        // definition that the pillarization reproduces bit for bit.
         let c = ((x_in_ego_m - self.x_min_m) / self.resolution_m).floor();
         let r = ((y_in_ego_m - self.y_min_m) / self.resolution_m).floor();
         // NaN fails both comparisons.
@@ -169,7 +167,7 @@ mod tests {
         assert_eq!((g.rows(), g.cols()), (200, 400));
         assert_eq!(g.cell_of(-30.0, -15.0, 0.0), Some((0, 0)));
         assert_eq!(g.cell_of(29.99, 14.99, 0.0), Some((199, 399)));
-        assert_eq!(g.cell_of(30.001, 0.0, 0.0), None);
+        assert_eq!(g.cell_of(30.0, 0.0, 0.0), None);
         assert_eq!(g.cell_of(0.0, 15.001, 0.0), None);
         assert_eq!(g.cell_of(f32::NAN, 0.0, 0.0), None);
         assert_eq!(g.cell_of(0.0, 0.0, 10.0), None);
