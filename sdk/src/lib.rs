@@ -6,11 +6,15 @@
 //! points ([`points`], [`sweeps`]) → pillars ([`pillars`], on a [`grid::GridSpec`]) →
 //! local map ([`engine`], [`local_map`]) → global map ([`global_map`]).
 
+pub mod engine;
 pub mod error;
 pub mod grid;
+pub mod local_map;
 pub mod model_meta;
 pub mod points;
 pub mod pose;
+#[cfg(feature = "render")]
+pub mod render;
 
 pub use error::{Error, ErrorCode, Result};
 pub use grid::GridSpec;

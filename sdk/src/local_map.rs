@@ -1,0 +1,303 @@
+//! A local map: per-cell class probabilities and labels in the ego frame of one frame.
+//!
+//! The layout is the grid's ([`crate::grid`]): row `r` covers `y_min_m + r * resolution_m`
+//! (row 0 is the rightmost strip), column `c` covers `x_min_m + c * resolution_m` (column 0 the
+//! rearmost). Probabilities are stored class-major, `[classes, rows, cols]`; labels `[rows, cols]`.
+
+use rayon::prelude::*;
+
+use crate::error::{Error, Result};
+use crate::grid::GridSpec;
+
+/// Pixels per parallel task of the softmax; smaller maps run on one thread.
+const PIXELS_PER_TASK: usize = 8192;
+
+/// Class probabilities and labels of one frame, in the ego frame.
+#[derive(Clone, Debug, PartialEq)]
+pub struct LocalMap {
+    grid: GridSpec,
+    class_names: Vec<String>,
+    /// Softmax over classes, `[classes, rows, cols]`.
+    probabilities: Vec<f32>,
+    /// Argmax over classes, `[rows, cols]`.
+    labels: Vec<u8>,
+}
+
+impl LocalMap {
+    /// Builds a map from network logits: softmax over classes (numerically stable: the
+    /// per-cell maximum is subtracted first) and argmax (ties go to the lower class index).
+    ///
+    /// # Shapes
+    /// - `logits`: `[classes, rows, cols]` (the network output without its batch axis of 1),
+    ///   with `classes = class_names.len()` and `rows`, `cols` from `grid`.
+    ///
+    /// # Errors
+    /// [`Error::InvalidArgument`] for an invalid grid, fewer than 2 or more than 256 classes, a
+    /// `logits` length that does not match, or a non-finite logit (named by class, row, col).
+    pub fn from_logits(grid: GridSpec, class_names: Vec<String>, logits: &[f32]) -> Result<LocalMap> {
+        grid.validate()?;
+        let classes = class_names.len();
+        if !(2..=256).contains(&classes) {
+            return Err(Error::InvalidArgument(format!(
+                "local map: expected 2 to 256 classes (labels are u8), found {classes}"
+            )));
+        }
+        let cells = grid.cells();
+        let expected = classes * cells;
+        if logits.len() != expected {
+            return Err(Error::InvalidArgument(format!(
+                "local map: logits length: expected {expected} = {classes} classes x {} rows x {} cols, found {}",
+                grid.rows(),
+                grid.cols(),
+                logits.len()
+            )));
+        }
+        if let Some(i) = logits.iter().position(|v| !v.is_finite()) {
+            let (c, cell) = (i / cells, i % cells);
+            return Err(Error::InvalidArgument(format!(
+                "local map: logit of class {c} at row {} col {} is {} (expected a finite number)",
+                cell / grid.cols(),
+                cell % grid.cols(),
+                logits[i]
+            )));
+        }
+        let mut probabilities = logits.to_vec();
+        let mut labels = vec![0u8; cells];
+        softmax_argmax_in_place(&mut probabilities, &mut labels, classes);
+        Ok(LocalMap { grid, class_names, probabilities, labels })
+    }
+
+    /// The grid (ego frame).
+    pub fn grid(&self) -> &GridSpec {
+        &self.grid
+    }
+
+    /// Class names, index 0 first.
+    pub fn class_names(&self) -> &[String] {
+        &self.class_names
+    }
+
+    /// Number of classes.
+    pub fn classes(&self) -> usize {
+        self.class_names.len()
+    }
+
+    /// Number of rows (cells along y).
+    pub fn rows(&self) -> usize {
+        self.grid.rows()
+    }
+
+    /// Number of columns (cells along x).
+    pub fn cols(&self) -> usize {
+        self.grid.cols()
+    }
+
+    /// Cell edge length, metres.
+    pub fn resolution_m(&self) -> f32 {
+        self.grid.resolution_m
+    }
+
+    /// The ego-frame (x, y) of the grid's corner at row 0, column 0 (its smallest x and y), metres.
+    pub fn origin_m(&self) -> (f32, f32) {
+        (self.grid.x_min_m, self.grid.y_min_m)
+    }
+
+    /// All probabilities, `[classes, rows, cols]`.
+    pub fn probabilities(&self) -> &[f32] {
+        &self.probabilities
+    }
+
+    /// The probability plane of one class, `[rows, cols]`, or `None` for an unknown class.
+    pub fn class_probabilities(&self, class: usize) -> Option<&[f32]> {
+        let cells = self.grid.cells();
+        self.probabilities.get(class * cells..(class + 1) * cells)
+    }
+
+    /// Labels (argmax class per cell), `[rows, cols]`.
+    pub fn labels(&self) -> &[u8] {
+        &self.labels
+    }
+
+    /// The label of cell (row, col), or `None` outside the grid.
+    pub fn label(&self, row: usize, col: usize) -> Option<u8> {
+        if row < self.rows() && col < self.cols() {
+            self.labels.get(row * self.cols() + col).copied()
+        } else {
+            None
+        }
+    }
+
+    /// The probability of `class` at the ego-frame point (x, y), metres; `None` outside the
+    /// grid or for an unknown class.
+    pub fn probability_at(&self, x_in_ego_m: f32, y_in_ego_m: f32, class: usize) -> Option<f32> {
+        let (row, col) = self.cell_of_xy(x_in_ego_m, y_in_ego_m)?;
+        self.class_probabilities(class)?.get(row * self.cols() + col).copied()
+    }
+
+    /// The label at the ego-frame point (x, y), metres; `None` outside the grid.
+    pub fn label_at(&self, x_in_ego_m: f32, y_in_ego_m: f32) -> Option<u8> {
+        let (row, col) = self.cell_of_xy(x_in_ego_m, y_in_ego_m)?;
+        self.label(row, col)
+    }
+
+    /// The (row, col) of the cell holding ego-frame (x, y), ignoring z.
+    fn cell_of_xy(&self, x_in_ego_m: f32, y_in_ego_m: f32) -> Option<(usize, usize)> {
+        self.grid.cell_of(x_in_ego_m, y_in_ego_m, self.grid.z_centre_m())
+    }
+}
+
+/// Softmax over the class axis and argmax, in place.
+///
+/// # Shapes
+/// - `values`: `[classes, cells]` logits in, probabilities out.
+/// - `labels`: `[cells]`.
+fn softmax_argmax_in_place(values: &mut [f32], labels: &mut [u8], classes: usize) {
+    let cells = labels.len();
+    if cells == 0 || classes == 0 {
+        return;
+    }
+    // Split every class plane into the same pixel ranges, so each task owns the values of its
+    // pixels in all planes.
+    let mut planes: Vec<std::slice::ChunksMut<'_, f32>> =
+        values.chunks_mut(cells).map(|plane| plane.chunks_mut(PIXELS_PER_TASK)).collect();
+    let tasks: Vec<(Vec<&mut [f32]>, &mut [u8])> = labels
+        .chunks_mut(PIXELS_PER_TASK)
+        .map(|label_chunk| (planes.iter_mut().filter_map(|p| p.next()).collect(), label_chunk))
+        .collect();
+    let run = |(mut class_chunks, label_chunk): (Vec<&mut [f32]>, &mut [u8])| {
+        let mut scratch = vec![0f32; class_chunks.len()];
+        for (i, label) in label_chunk.iter_mut().enumerate() {
+            let mut best = 0usize;
+            let mut max = f32::NEG_INFINITY;
+            for (c, chunk) in class_chunks.iter().enumerate() {
+                let v = chunk.get(i).copied().unwrap_or(f32::NEG_INFINITY);
+                scratch[c] = v;
+                if v > max {
+                    max = v;
+                    best = c;
+                }
+            }
+            let mut sum = 0f32;
+            for s in scratch.iter_mut() {
+                *s = (*s - max).exp();
+                sum += *s;
+            }
+            let inv = 1.0 / sum;
+            for (c, chunk) in class_chunks.iter_mut().enumerate() {
+                if let Some(v) = chunk.get_mut(i) {
+                    *v = scratch[c] * inv;
+                }
+            }
+            *label = best as u8;
+        }
+    };
+    if tasks.len() > 1 {
+        tasks.into_par_iter().for_each(run);
+    } else {
+        tasks.into_iter().for_each(run);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn small_grid() -> GridSpec {
+        GridSpec {
+            x_min_m: -1.0,
+            x_max_m: 2.0,
+            y_min_m: -1.0,
+            y_max_m: 1.0,
+            z_min_m: -5.0,
+            z_max_m: 5.0,
+            resolution_m: 1.0,
+        }
+    }
+
+    fn names(n: usize) -> Vec<String> {
+        (0..n).map(|i| format!("c{i}")).collect()
+    }
+
+    #[test]
+    fn softmax_matches_the_definition_and_argmax_picks_the_largest() {
+        let g = small_grid(); // 2 rows x 3 cols
+        let logits = [
+            1.0, 0.0, -2.0, 5.0, 0.5, 0.0, // class 0
+            0.0, 3.0, -2.0, 1.0, 0.5, 0.0, // class 1
+            -1.0, 2.0, 4.0, 1.0, 0.5, 0.0, // class 2
+        ];
+        let m = LocalMap::from_logits(g, names(3), &logits).unwrap();
+        assert_eq!(m.labels(), &[0, 1, 2, 0, 0, 0]);
+        for cell in 0..6 {
+            let l: Vec<f64> = (0..3).map(|c| logits[c * 6 + cell] as f64).collect();
+            let z: f64 = l.iter().map(|v| v.exp()).sum();
+            for c in 0..3 {
+                let p = m.probabilities()[c * 6 + cell] as f64;
+                assert!((p - l[c].exp() / z).abs() < 1e-6, "cell {cell} class {c}");
+            }
+        }
+        // Equal logits: uniform, tie goes to class 0.
+        assert!((m.probabilities()[5] - 1.0 / 3.0).abs() < 1e-6);
+    }
+
+    #[test]
+    fn softmax_is_stable_for_large_logits() {
+        let g = small_grid();
+        let mut logits = vec![0f32; 2 * 6];
+        logits[0] = 1000.0;
+        logits[6] = 999.0;
+        logits[1] = -1000.0;
+        logits[7] = -1001.0;
+        let m = LocalMap::from_logits(g, names(2), &logits).unwrap();
+        let p = m.probabilities();
+        let expect = 1.0 / (1.0 + (-1.0f32).exp());
+        assert!((p[0] - expect).abs() < 1e-6 && (p[1] - expect).abs() < 1e-6, "{p:?}");
+        assert!(p.iter().all(|v| v.is_finite()));
+    }
+
+    #[test]
+    fn parallel_result_equals_a_plain_loop() {
+        let g = GridSpec::MAP_SETTING; // 80,000 cells: several tasks
+        let classes = 4;
+        let cells = g.cells();
+        let logits: Vec<f32> = (0..classes * cells).map(|i| ((i * 7919) % 1000) as f32 / 100.0 - 5.0).collect();
+        let m = LocalMap::from_logits(g, crate::model_meta::map_classes(), &logits).unwrap();
+        for cell in (0..cells).step_by(997) {
+            let l: Vec<f32> = (0..classes).map(|c| logits[c * cells + cell]).collect();
+            let best = (0..classes).fold(0, |b, c| if l[c] > l[b] { c } else { b });
+            assert_eq!(m.labels()[cell] as usize, best);
+            let sum: f32 = (0..classes).map(|c| m.probabilities()[c * cells + cell]).sum();
+            assert!((sum - 1.0).abs() < 1e-5);
+        }
+    }
+
+    #[test]
+    fn lookup_by_ego_point_follows_the_grid_layout() {
+        let g = small_grid();
+        // Class 1 wins only at row 1 (y in [0, 1)), col 2 (x in [1, 2)).
+        let mut logits = vec![0f32; 2 * 6];
+        logits[6 + 5] = 4.0;
+        let m = LocalMap::from_logits(g, names(2), &logits).unwrap();
+        assert_eq!(m.label_at(1.5, 0.5), Some(1));
+        assert_eq!(m.label_at(1.5, -0.5), Some(0));
+        assert_eq!(m.label_at(2.5, 0.5), None);
+        let p = m.probability_at(1.5, 0.5, 1).unwrap();
+        assert!((p - 1.0 / (1.0 + (-4.0f32).exp())).abs() < 1e-6);
+        assert_eq!(m.probability_at(1.5, 0.5, 2), None);
+        assert_eq!(m.origin_m(), (-1.0, -1.0));
+        assert_eq!((m.rows(), m.cols(), m.resolution_m()), (2, 3, 1.0));
+    }
+
+    #[test]
+    fn bad_logits_are_errors_naming_what_is_wrong() {
+        let g = small_grid();
+        let e = LocalMap::from_logits(g, names(2), &[0.0; 11]).unwrap_err().to_string();
+        assert!(e.contains("expected 12") && e.contains("found 11"), "{e}");
+        let mut logits = vec![0f32; 12];
+        logits[6 + 4] = f32::NAN;
+        let e = LocalMap::from_logits(g, names(2), &logits).unwrap_err().to_string();
+        assert!(e.contains("class 1 at row 1 col 1"), "{e}");
+        let e = LocalMap::from_logits(g, names(1), &[0.0; 6]).unwrap_err().to_string();
+        assert!(e.contains("found 1"), "{e}");
+    }
+}
