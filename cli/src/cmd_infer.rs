@@ -1,0 +1,183 @@
+//! `lidar2map infer`: one LiDAR sweep through a student model to a local-map picture.
+
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+use clap::Args;
+use lidar2map::engine::{Engine, Provider};
+use lidar2map::points::{read_points, PointFormat};
+use lidar2map::pose::Pose;
+use lidar2map::render::{render_local_map, write_labels_png};
+use lidar2map::sweeps::{accumulate_sweeps, Sweep};
+use lidar2map::{Error, Result};
+
+/// Arguments of `lidar2map infer`.
+#[derive(Debug, Args)]
+pub struct InferArgs {
+    /// The student model (`.onnx` exported by `lidar2map export`).
+    #[arg(long)]
+    pub model: PathBuf,
+    /// The LiDAR sweep.
+    #[arg(long)]
+    pub points: PathBuf,
+    /// Point format: nuscenes, kitti, pcd or av2 (default: from the file name).
+    #[arg(long)]
+    pub format: Option<String>,
+    /// The LiDAR's pose in the ego frame: `x,y,z,yaw_deg`, or 16 comma-separated numbers of a
+    /// row-major 4 x 4 matrix (nuScenes `lidar2ego`). Default: identity (points already in
+    /// the ego frame, as Argoverse 2 stores them).
+    #[arg(long, allow_hyphen_values = true)]
+    pub ego_from_sensor: Option<String>,
+    /// The picture to write (PNG, with legend and scale bar).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Also write the labels as an 8-bit PNG of class indices (grid layout, row 0 = y_min).
+    #[arg(long)]
+    pub labels: Option<PathBuf>,
+    /// Intra-op threads of ONNX Runtime.
+    #[arg(long)]
+    pub threads: Option<usize>,
+    /// Execution provider: cpu, cuda or tensorrt (falls back to cpu when unavailable).
+    #[arg(long, default_value = "cpu")]
+    pub provider: String,
+}
+
+/// Runs the inference and writes the pictures.
+pub fn run(args: &InferArgs) -> Result<()> {
+    let format = match &args.format {
+        Some(name) => name.parse::<PointFormat>()?,
+        None => PointFormat::from_path(&args.points)?,
+    };
+    let ego_from_sensor = match &args.ego_from_sensor {
+        Some(text) => parse_pose(text)?,
+        None => Pose::identity(),
+    };
+    let provider = Provider::parse(&args.provider)?;
+
+    let t = Instant::now();
+    let mut builder = Engine::builder(&args.model).with_provider(provider).with_provider_fallback(true);
+    if let Some(n) = args.threads {
+        builder = builder.with_threads(n);
+    }
+    let engine = builder.commit()?;
+    let load = t.elapsed();
+    let meta = engine.meta();
+    println!(
+        "model: {} ({}, {} classes, {} x {} cells at {} m, provider {}{})",
+        args.model.display(),
+        meta.precision.as_str(),
+        meta.classes.len(),
+        meta.grid.rows(),
+        meta.grid.cols(),
+        meta.grid.resolution_m,
+        engine.provider(),
+        engine.fallback_reason().map(|r| format!(", fell back from {}: {r}", engine.requested_provider())).unwrap_or_default()
+    );
+
+    let t = Instant::now();
+    let cloud = read_points(&args.points, format)?;
+    let sweep = Sweep {
+        points_in_sensor: &cloud.points,
+        ego_from_sensor,
+        world_from_ego: Pose::identity(),
+        timestamp_s: 0.0,
+    };
+    let accumulated = accumulate_sweeps(&[sweep], &meta.sweeps)?;
+    let read = t.elapsed();
+    if args.ego_from_sensor.is_none() && format != PointFormat::Av2Feather {
+        println!("note: {format} points are in the sensor frame; without --ego-from-sensor they are taken as ego-frame points");
+    }
+
+    let (map, timings) = engine.infer_points(&accumulated.points_in_ego)?;
+    let t = Instant::now();
+    render_local_map(&map, Some(&accumulated.points_in_ego)).save_png(&args.out)?;
+    if let Some(labels) = &args.labels {
+        write_labels_png(&map, labels)?;
+    }
+    let render = t.elapsed();
+
+    let a = accumulated.stats;
+    let p = timings.stats.pillarization;
+    println!(
+        "points: read {}, dropped {} (near sensor {}, non-finite {}, over the {}-point budget {}, outside the grid {}), used {}",
+        cloud.len(),
+        cloud.len().saturating_sub(p.kept),
+        a.dropped_near_sensor,
+        a.dropped_non_finite + p.dropped_non_finite,
+        meta.sweeps.max_points,
+        a.trimmed + timings.stats.points_trimmed,
+        p.dropped_outside_grid,
+        p.kept
+    );
+    println!("pillars: {}", timings.stats.pillars);
+    let cells = map.labels().len().max(1);
+    let shares: Vec<String> = map
+        .class_names()
+        .iter()
+        .enumerate()
+        .map(|(i, name)| {
+            let n = map.labels().iter().filter(|&&l| l as usize == i).count();
+            format!("{name} {:.1}%", 100.0 * n as f64 / cells as f64)
+        })
+        .collect();
+    println!("cells: {}", shares.join(", "));
+    println!(
+        "time: load {}, read {}, pillarize {}, run {}, softmax/argmax {}, render {}",
+        ms(load),
+        ms(read),
+        ms(timings.pillarize),
+        ms(timings.run),
+        ms(timings.softmax_argmax),
+        ms(render)
+    );
+    match &args.labels {
+        Some(labels) => println!("wrote {} and {}", args.out.display(), labels.display()),
+        None => println!("wrote {}", args.out.display()),
+    }
+    Ok(())
+}
+
+fn ms(d: Duration) -> String {
+    format!("{:.1} ms", d.as_secs_f64() * 1e3)
+}
+
+/// Parses `x,y,z,yaw_deg` or a row-major 4 x 4 matrix of 16 numbers.
+fn parse_pose(text: &str) -> Result<Pose> {
+    let values: std::result::Result<Vec<f64>, _> = text.split(',').map(|s| s.trim().parse::<f64>()).collect();
+    let bad = || {
+        Error::InvalidArgument(format!(
+            "--ego-from-sensor: expected x,y,z,yaw_deg or 16 comma-separated numbers (row-major 4 x 4), found {text:?}"
+        ))
+    };
+    let values = values.map_err(|_| bad())?;
+    match values.as_slice() {
+        [x, y, z, yaw_deg] => {
+            let half = yaw_deg.to_radians() / 2.0;
+            Pose::from_translation_quaternion([*x, *y, *z], [half.cos(), 0.0, 0.0, half.sin()])
+        }
+        v if v.len() == 16 => {
+            let mut m = [[0f64; 4]; 4];
+            for (i, value) in v.iter().enumerate() {
+                m[i / 4][i % 4] = *value;
+            }
+            Pose::from_matrix_row_major(&m)
+        }
+        _ => Err(bad()),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn poses_parse_in_both_forms() {
+        let p = parse_pose("1,2,3,90").unwrap();
+        let q = p.transform_point([1.0, 0.0, 0.0]);
+        assert!((q[0] - 1.0).abs() < 1e-9 && (q[1] - 3.0).abs() < 1e-9 && (q[2] - 3.0).abs() < 1e-9, "{q:?}");
+        let m = parse_pose("1,0,0,5, 0,1,0,6, 0,0,1,7, 0,0,0,1").unwrap();
+        assert_eq!(m.translation_m(), [5.0, 6.0, 7.0]);
+        assert!(parse_pose("1,2").unwrap_err().to_string().contains("x,y,z,yaw_deg"));
+        assert!(parse_pose("a,b,c,d").is_err());
+    }
+}
