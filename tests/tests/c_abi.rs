@@ -1,0 +1,294 @@
+//! The C ABI exercised by real C and C++ programs (tests/c, tests/cpp), compiled by the system
+//! compilers with `-Wall -Wextra -Werror -pedantic`, linked against the shared and the static
+//! library, run on the real nuScenes sample with a model from the real exporter, and compared
+//! with the Rust SDK on the same input.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+use std::sync::OnceLock;
+
+use lidar2map::engine::Engine;
+use lidar2map::points::Point;
+use lidar2map::pose::Pose;
+use lidar2map_export::model::StudentConfig;
+use lidar2map_export::onnx::export_untrained;
+
+const WARNINGS: [&str; 4] = ["-Wall", "-Wextra", "-Werror", "-pedantic"];
+/// System libraries a Rust static library needs on Linux.
+const STATIC_SYSTEM_LIBS: [&str; 3] = ["-lpthread", "-ldl", "-lm"];
+
+fn repo_root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
+}
+
+fn shared_dir() -> PathBuf {
+    std::env::var_os("LIDAR2MAP_SHARED_DIR").map(PathBuf::from).unwrap_or_else(|| repo_root().join("../shared"))
+}
+
+/// `target/release`, found from this test binary (`target/release/deps/c_abi-*`).
+fn release_dir() -> PathBuf {
+    let exe = std::env::current_exe().unwrap();
+    exe.parent().and_then(Path::parent).unwrap().to_path_buf()
+}
+
+/// The ONNX Runtime library: `ORT_DYLIB_PATH`, else the one provisioned into target/release.
+fn ort_library() -> PathBuf {
+    let path = std::env::var_os("ORT_DYLIB_PATH")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| release_dir().join("libonnxruntime.so.1.31.1"));
+    assert!(path.is_file(), "ONNX Runtime library {} not found: run scripts/provision-ort.sh", path.display());
+    path
+}
+
+/// The nuScenes LIDAR_TOP sweep and its lidar2ego extrinsic (row-major 4x4).
+fn nuscenes_sample() -> (PathBuf, [[f64; 4]; 4]) {
+    let dir = shared_dir().join("data/nuscenes-sample");
+    let bin = std::fs::read_dir(&dir)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .find(|p| p.to_string_lossy().contains("LIDAR_TOP") && p.to_string_lossy().ends_with(".pcd.bin"))
+        .expect("nuScenes LIDAR_TOP sample");
+    let info: serde_json::Value = serde_json::from_slice(&std::fs::read(dir.join("info.json")).unwrap()).unwrap();
+    let m = &info["data_list"][0]["lidar_points"]["lidar2ego"];
+    let mut out = [[0f64; 4]; 4];
+    for (r, row) in out.iter_mut().enumerate() {
+        for (c, v) in row.iter_mut().enumerate() {
+            *v = m[r][c].as_f64().unwrap();
+        }
+    }
+    (bin, out)
+}
+
+/// Runs a command, printing its output; panics with the output when it fails.
+fn run(cmd: &mut Command) -> Output {
+    let out = cmd.output().unwrap_or_else(|e| panic!("cannot run {cmd:?}: {e}"));
+    let text = format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+    println!("$ {cmd:?}\n{text}");
+    assert!(out.status.success(), "{cmd:?} failed ({}):\n{text}", out.status);
+    out
+}
+
+/// Everything the tests share: the model, the inputs, the built libraries and programs, and the
+/// Rust SDK's result.
+struct Fixture {
+    dir: tempfile::TempDir,
+    model: PathBuf,
+    ort: PathBuf,
+    points: PathBuf,
+    matrix: PathBuf,
+    not_onnx: PathBuf,
+    missing: PathBuf,
+    /// The Rust SDK's labels for the sample.
+    rust_labels: Vec<u8>,
+}
+
+impl Fixture {
+    fn exe(&self, name: &str) -> PathBuf {
+        self.dir.path().join(name)
+    }
+}
+
+static FIXTURE: OnceLock<Fixture> = OnceLock::new();
+
+fn fixture() -> &'static Fixture {
+    FIXTURE.get_or_init(|| {
+        let dir = tempfile::tempdir().unwrap();
+        let models = export_untrained(&StudentConfig::cpu_small(), 7, dir.path()).unwrap();
+        let ort = ort_library();
+        let (points, ego_from_sensor) = nuscenes_sample();
+        let matrix = dir.path().join("ego_from_sensor.txt");
+        let text: Vec<String> = ego_from_sensor.iter().flatten().map(|v| format!("{v:.17e}")).collect();
+        std::fs::write(&matrix, text.join(" ")).unwrap();
+        let not_onnx = dir.path().join("not-a-model.onnx");
+        std::fs::write(&not_onnx, b"lidar2map: this file is text, not an ONNX protobuf\n").unwrap();
+        let missing = dir.path().join("no-such-model.onnx");
+
+        // The Rust SDK on the same input: nuScenes reader, lidar2ego, 2 threads.
+        let engine = Engine::builder(&models.fp32).with_threads(2).with_runtime_library(&ort).commit().unwrap();
+        let pose = Pose::from_matrix_row_major(&ego_from_sensor).unwrap();
+        let points_in_ego: Vec<Point> = read_nuscenes_points(&points)
+            .into_iter()
+            .map(|p| {
+                let [x_m, y_m, z_m] = pose.transform_point([p.x_m as f64, p.y_m as f64, p.z_m as f64]).map(|v| v as f32);
+                Point { x_m, y_m, z_m, ..p }
+            })
+            .collect();
+        let (map, _) = engine.infer_points(&points_in_ego).unwrap();
+        let rust_labels = map.labels().to_vec();
+
+        build_libraries();
+        let f = Fixture { dir, model: models.fp32, ort, points, matrix, not_onnx, missing, rust_labels };
+        compile_programs(&f);
+        f
+    })
+}
+
+/// The sample's points in the sensor frame, through the SDK's nuScenes reader.
+fn read_nuscenes_points(path: &Path) -> Vec<Point> {
+    lidar2map::points::read_nuscenes_bin(path).unwrap().points
+}
+
+/// Builds liblidar2map_c.so and liblidar2map_c.a into target/release and writes
+/// target/release/lidar2map.pc from ffi/lidar2map.pc.in.
+fn build_libraries() {
+    let release = release_dir();
+    let cargo = std::env::var_os("CARGO").unwrap_or_else(|| "cargo".into());
+    run(Command::new(cargo)
+        .current_dir(repo_root())
+        .env("CARGO_TARGET_DIR", release.parent().unwrap())
+        .args(["build", "--release", "--locked", "-p", "lidar2map-ffi"]));
+    for lib in ["liblidar2map_c.so", "liblidar2map_c.a"] {
+        assert!(release.join(lib).is_file(), "{} missing", release.join(lib).display());
+    }
+    let template = std::fs::read_to_string(repo_root().join("ffi/lidar2map.pc.in")).unwrap();
+    let pc = template
+        .replace("@PREFIX@", &repo_root().canonicalize().unwrap().display().to_string())
+        .replace("@LIBDIR@", &release.canonicalize().unwrap().display().to_string())
+        .replace("@INCLUDEDIR@", &repo_root().join("include").canonicalize().unwrap().display().to_string())
+        .replace("@VERSION@", env!("CARGO_PKG_VERSION"))
+        .replace("@NATIVE_STATIC_LIBS@", &STATIC_SYSTEM_LIBS.join(" "));
+    std::fs::write(release.join("lidar2map.pc"), pc).unwrap();
+}
+
+/// `pkg-config` with target/release on its search path.
+fn pkg_config(args: &[&str]) -> Vec<String> {
+    let out = run(Command::new("pkg-config").env("PKG_CONFIG_PATH", release_dir()).args(args).arg("lidar2map"));
+    String::from_utf8(out.stdout).unwrap().split_whitespace().map(String::from).collect()
+}
+
+/// Compiles every program twice: against the shared library (flags from pkg-config) and the
+/// static one.
+fn compile_programs(f: &Fixture) {
+    let include = repo_root().join("include");
+    let shared_flags: Vec<String> = [pkg_config(&["--cflags"]), pkg_config(&["--libs"])].concat();
+    let static_lib = release_dir().join("liblidar2map_c.a");
+    let programs = [
+        ("infer", "tests/c/infer.c", "cc", "-std=c11"),
+        ("misuse", "tests/c/misuse.c", "cc", "-std=c11"),
+        ("threads", "tests/c/threads.c", "cc", "-std=c11"),
+        ("infer_cpp", "tests/cpp/infer.cpp", "c++", "-std=c++17"),
+    ];
+    for (name, source, compiler, std) in programs {
+        let source = repo_root().join(source);
+        run(Command::new(compiler)
+            .arg(std)
+            .args(WARNINGS)
+            .arg(&source)
+            .args(&shared_flags)
+            .arg("-lpthread")
+            .arg("-o")
+            .arg(f.exe(&format!("{name}_shared"))));
+        run(Command::new(compiler)
+            .arg(std)
+            .args(WARNINGS)
+            .arg("-I")
+            .arg(&include)
+            .arg(&source)
+            .arg(&static_lib)
+            .args(STATIC_SYSTEM_LIBS)
+            .arg("-o")
+            .arg(f.exe(&format!("{name}_static"))));
+    }
+}
+
+/// The static build must not need the shared library at run time.
+fn assert_not_linked_to_the_shared_library(exe: &Path) {
+    let out = run(Command::new("ldd").arg(exe));
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(!text.contains("liblidar2map_c"), "{} links liblidar2map_c.so:\n{text}", exe.display());
+}
+
+#[test]
+fn c_and_cpp_programs_produce_the_rust_sdks_labels() {
+    let f = fixture();
+    for variant in ["shared", "static"] {
+        for program in ["infer", "infer_cpp"] {
+            let exe = f.exe(&format!("{program}_{variant}"));
+            if variant == "static" {
+                assert_not_linked_to_the_shared_library(&exe);
+            }
+            let labels_path = f.dir.path().join(format!("labels_{program}_{variant}.bin"));
+            let mut cmd = Command::new(&exe);
+            cmd.arg(&f.model).arg(&f.ort).arg(&f.points).arg(&f.matrix).arg(&labels_path);
+            if program == "infer_cpp" {
+                cmd.arg(&f.missing);
+            }
+            run(&mut cmd);
+            let labels = std::fs::read(&labels_path).unwrap();
+            assert_eq!(labels.len(), f.rust_labels.len(), "{program} {variant}: label count");
+            let differing = labels.iter().zip(&f.rust_labels).filter(|(a, b)| a != b).count();
+            assert_eq!(differing, 0, "{program} {variant}: {differing} labels differ from the Rust SDK's");
+        }
+    }
+    // The map is not trivially uniform: the comparison means something.
+    let mut histogram = [0usize; 256];
+    f.rust_labels.iter().for_each(|l| histogram[*l as usize] += 1);
+    println!("label histogram: {:?}", &histogram[..4]);
+    assert!(histogram.iter().filter(|n| **n > 0).count() >= 2, "{:?}", &histogram[..4]);
+}
+
+#[test]
+fn misuse_from_c_gives_a_status_and_a_message_each() {
+    let f = fixture();
+    for variant in ["shared", "static"] {
+        let out = run(Command::new(f.exe(&format!("misuse_{variant}")))
+            .arg(&f.model)
+            .arg(&f.ort)
+            .arg(&f.points)
+            .arg(&f.not_onnx)
+            .arg(&f.missing));
+        let text = String::from_utf8_lossy(&out.stdout);
+        assert!(text.contains("0 failure(s)") && !text.contains("FAIL"), "{text}");
+        assert!(text.lines().filter(|l| l.starts_with("ok ")).count() >= 50, "{text}");
+    }
+}
+
+#[test]
+fn two_threads_on_one_engine_equal_one_thread() {
+    let f = fixture();
+    for variant in ["shared", "static"] {
+        let out = run(Command::new(f.exe(&format!("threads_{variant}"))).arg(&f.model).arg(&f.ort).arg(&f.points).arg(&f.matrix));
+        let text = String::from_utf8_lossy(&out.stdout);
+        assert!(text.contains("0 failure(s)"), "{text}");
+    }
+}
+
+#[test]
+fn the_c_program_is_clean_under_valgrind() {
+    let f = fixture();
+    let valgrind = Path::new("/usr/bin/valgrind");
+    if !valgrind.is_file() {
+        println!("valgrind not installed: skipped");
+        return;
+    }
+    let labels = f.dir.path().join("labels_valgrind.bin");
+    let out = run(Command::new(valgrind)
+        .args([
+            "--error-exitcode=1",
+            "--leak-check=full",
+            "--errors-for-leak-kinds=definite",
+            "--show-leak-kinds=definite",
+        ])
+        .arg(f.exe("infer_shared"))
+        .arg(&f.model)
+        .arg(&f.ort)
+        .arg(&f.points)
+        .arg(&f.matrix)
+        .arg(&labels));
+    let text = String::from_utf8_lossy(&out.stderr);
+    assert!(text.contains("ERROR SUMMARY: 0 errors"), "{text}");
+    assert!(text.contains("definitely lost: 0 bytes") || text.contains("no leaks are possible"), "{text}");
+    assert_eq!(std::fs::read(&labels).unwrap(), f.rust_labels);
+}
+
+#[test]
+fn each_header_compiles_on_its_own() {
+    let include = repo_root().join("include");
+    let h = include.join("lidar2map.h");
+    let hpp = include.join("lidar2map.hpp");
+    for (compiler, std, lang, header) in
+        [("cc", "-std=c11", "c", &h), ("c++", "-std=c++17", "c++", &h), ("c++", "-std=c++17", "c++", &hpp)]
+    {
+        run(Command::new(compiler).arg(std).args(WARNINGS).args(["-fsyntax-only", "-x", lang]).arg(header));
+    }
+}
