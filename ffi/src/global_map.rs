@@ -1,0 +1,406 @@
+//! Global maps: create, integrate local maps with ego poses, query, save / load, PNG.
+
+use std::ffi::{c_char, CString};
+
+use lidar2map::global_map::{GlobalMap, GlobalMapConfig, LoadOptions, LocalMapView, Storage, UNOBSERVED_LABEL};
+use lidar2map::pose::Pose;
+
+use crate::args;
+use crate::error::{l2m_status_t, FfiError};
+use crate::local_map::l2m_local_map_t;
+use crate::panic::{guard, guard_free};
+
+/// The label a global map reports for a cell no local map has covered.
+pub const L2M_UNOBSERVED_LABEL: u8 = 255;
+
+/// A rigid pose `a_from_b`: translation in metres and a unit quaternion (w, x, y, z; normalised
+/// by the library), the nuScenes / AV2 convention. For `world_from_ego`, nuScenes' `ego_pose`.
+#[allow(non_camel_case_types)]
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct l2m_pose_t {
+    /// Translation (x, y, z), metres.
+    pub translation_m: [f64; 3],
+    /// Rotation as a quaternion (w, x, y, z).
+    pub rotation_wxyz: [f64; 4],
+}
+
+/// Options of [`l2m_global_map_create`]; start from [`l2m_global_map_options_default`].
+#[allow(non_camel_case_types)]
+#[repr(C)]
+#[derive(Clone, Copy, Debug)]
+pub struct l2m_global_map_options_t {
+    /// World cell edge, metres (default 0.15).
+    pub resolution_m: f64,
+    /// Tile edge, cells (default 256).
+    pub tile_cells: u32,
+    /// Lower clamp of the per-class log-odds (default -2, OctoMap's).
+    pub log_odds_min: f32,
+    /// Upper clamp of the per-class log-odds (default +3.5, OctoMap's).
+    pub log_odds_max: f32,
+    /// Non-zero: store log-odds as 32-bit floats; zero (default): 16-bit.
+    pub storage_f32: u32,
+    /// Prior probability of each class (`class_count` floats, read during the call), or NULL
+    /// for a uniform prior `1 / class_count`.
+    pub prior_probabilities: *const f32,
+}
+
+/// The defaults: 0.15 m cells, 256-cell tiles, log-odds clamped to [-2, +3.5], 16-bit storage,
+/// uniform prior.
+#[no_mangle]
+pub extern "C" fn l2m_global_map_options_default() -> l2m_global_map_options_t {
+    let d = GlobalMapConfig::new(Vec::new(), 0.15);
+    l2m_global_map_options_t {
+        resolution_m: d.resolution_m,
+        tile_cells: d.tile_cells as u32,
+        log_odds_min: d.log_odds_min,
+        log_odds_max: d.log_odds_max,
+        storage_f32: u32::from(d.storage == Storage::F32),
+        prior_probabilities: std::ptr::null(),
+    }
+}
+
+/// What a global map holds (see [`l2m_global_map_info`]).
+#[allow(non_camel_case_types)]
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct l2m_global_map_info_t {
+    /// Number of classes.
+    pub classes: usize,
+    /// World cell edge, metres.
+    pub resolution_m: f64,
+    /// Tile edge, cells.
+    pub tile_cells: usize,
+    /// Number of tiles.
+    pub tiles: usize,
+    /// Number of local maps integrated (the length of the trajectory).
+    pub integrated: usize,
+    /// Non-zero when the map has tiles; then the bounds below are set.
+    pub has_bounds: u32,
+    /// World rectangle covered by the tiles, metres (min inclusive, max exclusive).
+    pub x_min_m: f64,
+    /// See `x_min_m`.
+    pub y_min_m: f64,
+    /// See `x_min_m`.
+    pub x_max_m: f64,
+    /// See `x_min_m`.
+    pub y_max_m: f64,
+}
+
+/// A tiled world-frame semantic map fused from local maps, freed by [`l2m_global_map_free`].
+/// Not thread-safe: one thread at a time (it may move between threads).
+#[allow(non_camel_case_types)]
+#[derive(Debug)]
+pub struct l2m_global_map_t {
+    map: GlobalMap,
+    class_names: Vec<CString>,
+}
+
+impl l2m_global_map_t {
+    fn new(map: GlobalMap) -> Self {
+        let class_names = args::c_strings(&map.config().class_names);
+        l2m_global_map_t { map, class_names }
+    }
+}
+
+/// Creates an empty global map for `class_count` classes named by `class_names` (the local maps'
+/// class order, background first; e.g. from `l2m_engine_class_name`) with `options` (NULL for the
+/// defaults). Free it with [`l2m_global_map_free`].
+///
+/// Errors: `L2M_ERR_NULL_POINTER`, `L2M_ERR_INVALID_ARGUMENT` (no classes, a bad resolution,
+/// tile size, clamp or prior, naming the field).
+///
+/// # Safety
+/// `class_names` must point to `class_count` NUL-terminated strings; a non-NULL
+/// `options->prior_probabilities` to `class_count` floats; `out_map` to writable storage.
+#[no_mangle]
+pub unsafe extern "C" fn l2m_global_map_create(
+    class_names: *const *const c_char,
+    class_count: usize,
+    options: *const l2m_global_map_options_t,
+    out_map: *mut *mut l2m_global_map_t,
+) -> l2m_status_t {
+    const F: &str = "l2m_global_map_create";
+    guard(F, || {
+        if class_names.is_null() {
+            return Err(FfiError::null(F, "class_names"));
+        }
+        let out = args::out(out_map, F, "out_map")?;
+        // SAFETY: NULL or a valid options struct per the contract.
+        let o = match unsafe { options.as_ref() } {
+            Some(o) => *o,
+            None => l2m_global_map_options_default(),
+        };
+        // SAFETY: `class_count` string pointers per the contract.
+        let pointers = unsafe { std::slice::from_raw_parts(class_names, class_count) };
+        let mut names = Vec::with_capacity(class_count);
+        for (i, p) in pointers.iter().enumerate() {
+            if p.is_null() {
+                return Err(FfiError::null(F, &format!("class_names[{i}]")));
+            }
+            // SAFETY: non-NULL and NUL-terminated per the contract.
+            names.push(unsafe { std::ffi::CStr::from_ptr(*p) }.to_string_lossy().into_owned());
+        }
+        let mut config = GlobalMapConfig::new(names, o.resolution_m);
+        config.tile_cells = o.tile_cells as usize;
+        config.log_odds_min = o.log_odds_min;
+        config.log_odds_max = o.log_odds_max;
+        config.storage = if o.storage_f32 != 0 { Storage::F32 } else { Storage::F16 };
+        if !o.prior_probabilities.is_null() {
+            // SAFETY: `class_count` floats per the contract.
+            config.prior_probabilities = unsafe { std::slice::from_raw_parts(o.prior_probabilities, class_count) }.to_vec();
+        }
+        let map = GlobalMap::new(config)?;
+        // SAFETY: non-NULL, writable per the contract.
+        unsafe { out.write(Box::into_raw(Box::new(l2m_global_map_t::new(map)))) };
+        Ok(())
+    })
+}
+
+/// Frees a global map (unsaved changes are lost). NULL is a no-op.
+///
+/// # Safety
+/// `map` must be NULL or a global map not yet freed, not in use by another thread.
+#[no_mangle]
+pub unsafe extern "C" fn l2m_global_map_free(map: *mut l2m_global_map_t) {
+    if map.is_null() {
+        return;
+    }
+    guard_free("l2m_global_map_free", || {
+        // SAFETY: a live pointer from Box::into_raw per the contract.
+        drop(unsafe { Box::from_raw(map) })
+    });
+}
+
+/// Warps `local` (ego frame) into the world with `world_from_ego` (x, y and yaw are used) and
+/// fuses its probabilities into the map (per-cell, per-class log-odds), recording the pose.
+///
+/// Errors: `L2M_ERR_NULL_POINTER`, `L2M_ERR_INVALID_ARGUMENT` (a class count that differs
+/// from the map's, a non-finite or zero quaternion), `L2M_ERR_IO` (a spilled tile).
+///
+/// # Safety
+/// `map` must be a live global map used by no other thread; `local` a live local map;
+/// `world_from_ego` must point to an `l2m_pose_t`.
+#[no_mangle]
+pub unsafe extern "C" fn l2m_global_map_integrate(
+    map: *mut l2m_global_map_t,
+    local: *const l2m_local_map_t,
+    world_from_ego: *const l2m_pose_t,
+) -> l2m_status_t {
+    const F: &str = "l2m_global_map_integrate";
+    guard(F, || {
+        // SAFETY: per the contract.
+        let g = unsafe { args::borrow_mut(map, F, "map") }?;
+        // SAFETY: per the contract.
+        let l = unsafe { args::borrow(local, F, "local") }?;
+        // SAFETY: per the contract.
+        let pose = unsafe { args::borrow(world_from_ego, F, "world_from_ego") }?;
+        let pose = Pose::from_translation_quaternion(pose.translation_m, pose.rotation_wxyz)?;
+        let view = LocalMapView::new(l.map.grid(), l.map.classes(), l.map.probabilities())?;
+        g.map.integrate(view, &pose)?;
+        Ok(())
+    })
+}
+
+/// Writes the map's description to `*out_info`.
+///
+/// # Safety
+/// `map` must be a live global map; `out_info` must point to writable storage.
+#[no_mangle]
+pub unsafe extern "C" fn l2m_global_map_info(map: *const l2m_global_map_t, out_info: *mut l2m_global_map_info_t) -> l2m_status_t {
+    const F: &str = "l2m_global_map_info";
+    guard(F, || {
+        // SAFETY: per the contract.
+        let g = unsafe { args::borrow(map, F, "map") }?;
+        let out = args::out(out_info, F, "out_info")?;
+        let c = g.map.config();
+        let mut info = l2m_global_map_info_t {
+            classes: c.classes(),
+            resolution_m: c.resolution_m,
+            tile_cells: c.tile_cells,
+            tiles: g.map.tile_count(),
+            integrated: g.map.trajectory().len(),
+            ..Default::default()
+        };
+        if let Some(b) = g.map.bounds() {
+            info.has_bounds = 1;
+            (info.x_min_m, info.y_min_m, info.x_max_m, info.y_max_m) = (b.x_min_m, b.y_min_m, b.x_max_m, b.y_max_m);
+        }
+        // SAFETY: non-NULL, writable per the contract.
+        unsafe { out.write(info) };
+        Ok(())
+    })
+}
+
+/// Stores in `*out_name` the name of class `class_index`, owned by the map and valid until
+/// [`l2m_global_map_free`].
+///
+/// # Safety
+/// `map` must be a live global map; `out_name` must point to writable storage for a pointer.
+#[no_mangle]
+pub unsafe extern "C" fn l2m_global_map_class_name(
+    map: *const l2m_global_map_t,
+    class_index: usize,
+    out_name: *mut *const c_char,
+) -> l2m_status_t {
+    const F: &str = "l2m_global_map_class_name";
+    guard(F, || {
+        // SAFETY: per the contract.
+        let g = unsafe { args::borrow(map, F, "map") }?;
+        let out = args::out(out_name, F, "out_name")?;
+        let name = g.class_names.get(class_index).ok_or_else(|| {
+            FfiError::invalid(F, format!("class_index {class_index}: the map has {} classes", g.class_names.len()))
+        })?;
+        // SAFETY: non-NULL, writable per the contract.
+        unsafe { out.write(name.as_ptr()) };
+        Ok(())
+    })
+}
+
+/// Queries the world cell holding (`x_in_world_m`, `y_in_world_m`): copies the posterior
+/// probability of each class into `probabilities` (`capacity` floats, at least the class count;
+/// they need not sum to 1), and stores the label (class of largest log-odds, or
+/// `L2M_UNOBSERVED_LABEL`) and the number of local maps that covered the cell. An unobserved
+/// cell reports the prior.
+///
+/// Errors: `L2M_ERR_NULL_POINTER`, `L2M_ERR_BUFFER_TOO_SMALL`, `L2M_ERR_INVALID_ARGUMENT` (a
+/// non-finite or far point), `L2M_ERR_IO` / `L2M_ERR_MAP_STORE` (a tile on disk).
+///
+/// # Safety
+/// `map` must be a live global map used by no other thread; `probabilities` must point to
+/// `capacity` writable floats; the other out-pointers to writable storage.
+#[no_mangle]
+pub unsafe extern "C" fn l2m_global_map_cell_at(
+    map: *const l2m_global_map_t,
+    x_in_world_m: f64,
+    y_in_world_m: f64,
+    probabilities: *mut f32,
+    capacity: usize,
+    out_label: *mut u8,
+    out_observations: *mut u32,
+) -> l2m_status_t {
+    const F: &str = "l2m_global_map_cell_at";
+    guard(F, || {
+        // SAFETY: per the contract.
+        let g = unsafe { args::borrow(map, F, "map") }?;
+        let probs_out = args::out(probabilities, F, "probabilities")?;
+        let label_out = args::out(out_label, F, "out_label")?;
+        let obs_out = args::out(out_observations, F, "out_observations")?;
+        let classes = g.map.classes();
+        if capacity < classes {
+            return Err(FfiError::new(
+                l2m_status_t::L2M_ERR_BUFFER_TOO_SMALL,
+                format!("{F}: capacity {capacity} is too small: {classes} probabilities needed"),
+            ));
+        }
+        let cell = g.map.cell_at(x_in_world_m, y_in_world_m)?;
+        let label = cell.label().unwrap_or(UNOBSERVED_LABEL);
+        // SAFETY: `capacity >= classes` writable floats and writable outs per the contract.
+        unsafe {
+            std::ptr::copy_nonoverlapping(cell.probabilities.as_ptr(), probs_out, cell.probabilities.len().min(classes));
+            label_out.write(label);
+            obs_out.write(u32::from(cell.observations));
+        }
+        Ok(())
+    })
+}
+
+/// Stores the label at a world point in `*out_label`: the class of largest log-odds, or
+/// `L2M_UNOBSERVED_LABEL` where no local map has covered the cell.
+///
+/// # Safety
+/// `map` must be a live global map used by no other thread; `out_label` must be writable.
+#[no_mangle]
+pub unsafe extern "C" fn l2m_global_map_label_at(
+    map: *const l2m_global_map_t,
+    x_in_world_m: f64,
+    y_in_world_m: f64,
+    out_label: *mut u8,
+) -> l2m_status_t {
+    const F: &str = "l2m_global_map_label_at";
+    guard(F, || {
+        // SAFETY: per the contract.
+        let g = unsafe { args::borrow(map, F, "map") }?;
+        let out = args::out(out_label, F, "out_label")?;
+        let label = g.map.label_at(x_in_world_m, y_in_world_m)?.unwrap_or(UNOBSERVED_LABEL);
+        // SAFETY: non-NULL, writable per the contract.
+        unsafe { out.write(label) };
+        Ok(())
+    })
+}
+
+/// Saves the map into the directory `dir` (created if missing) as a new generation, atomically
+/// (a crash leaves the previous generation readable).
+///
+/// Errors: `L2M_ERR_NULL_POINTER`, `L2M_ERR_IO`, `L2M_ERR_MAP_STORE`.
+///
+/// # Safety
+/// `map` must be a live global map used by no other thread; `dir` a NUL-terminated path.
+#[no_mangle]
+pub unsafe extern "C" fn l2m_global_map_save(map: *mut l2m_global_map_t, dir: *const c_char) -> l2m_status_t {
+    const F: &str = "l2m_global_map_save";
+    guard(F, || {
+        // SAFETY: per the contract.
+        let g = unsafe { args::borrow_mut(map, F, "map") }?;
+        // SAFETY: per the contract.
+        let dir = unsafe { args::path(dir, F, "dir") }?;
+        g.map.save(&dir)?;
+        Ok(())
+    })
+}
+
+/// Loads a map saved by [`l2m_global_map_save`] from `dir`. With `strict` non-zero, any bad
+/// tile fails the load (`L2M_ERR_MAP_STORE` naming the file); otherwise bad tiles read as
+/// unobserved and their number is stored in `*out_bad_tiles`. Free the map with
+/// [`l2m_global_map_free`].
+///
+/// Errors: `L2M_ERR_NULL_POINTER`, `L2M_ERR_IO`, `L2M_ERR_MAP_STORE`.
+///
+/// # Safety
+/// `dir` must be a NUL-terminated path; the out-pointers must point to writable storage.
+#[no_mangle]
+pub unsafe extern "C" fn l2m_global_map_load(
+    dir: *const c_char,
+    strict: u32,
+    out_map: *mut *mut l2m_global_map_t,
+    out_bad_tiles: *mut usize,
+) -> l2m_status_t {
+    const F: &str = "l2m_global_map_load";
+    guard(F, || {
+        // SAFETY: per the contract.
+        let dir = unsafe { args::path(dir, F, "dir") }?;
+        let out = args::out(out_map, F, "out_map")?;
+        let bad = args::out(out_bad_tiles, F, "out_bad_tiles")?;
+        let loaded = GlobalMap::load(&dir, LoadOptions { strict: strict != 0, ..Default::default() })?;
+        let problems = loaded.problems.len();
+        // SAFETY: non-NULL, writable per the contract.
+        unsafe {
+            out.write(Box::into_raw(Box::new(l2m_global_map_t::new(loaded.map))));
+            bad.write(problems);
+        }
+        Ok(())
+    })
+}
+
+/// Writes the whole map as a PNG picture to `path`: labels coloured per class (black where
+/// unobserved), north up, the trajectory in white, a legend strip.
+///
+/// Errors: `L2M_ERR_NULL_POINTER`, `L2M_ERR_INVALID_ARGUMENT` (an empty map), `L2M_ERR_IO`.
+///
+/// # Safety
+/// `map` must be a live global map used by no other thread; `path` a NUL-terminated path.
+#[no_mangle]
+pub unsafe extern "C" fn l2m_global_map_write_png(map: *const l2m_global_map_t, path: *const c_char) -> l2m_status_t {
+    const F: &str = "l2m_global_map_write_png";
+    guard(F, || {
+        // SAFETY: per the contract.
+        let g = unsafe { args::borrow(map, F, "map") }?;
+        // SAFETY: per the contract.
+        let path = unsafe { args::path(path, F, "path") }?;
+        g.map.render_png(&path)?;
+        Ok(())
+    })
+}
+
+/// Keeps the C constant in step with the SDK's.
+const _: () = assert!(L2M_UNOBSERVED_LABEL == UNOBSERVED_LABEL);
