@@ -12,10 +12,12 @@ pub mod grid;
 pub mod local_map;
 pub mod metrics;
 pub mod model_meta;
+pub mod pillars;
 pub mod points;
 pub mod pose;
 #[cfg(feature = "render")]
 pub mod render;
+pub mod sweeps;
 
 pub use error::{Error, ErrorCode, Result};
 pub use grid::GridSpec;
