@@ -231,9 +231,9 @@ mod tests {
         for cell in 0..6 {
             let l: Vec<f64> = (0..3).map(|c| logits[c * 6 + cell] as f64).collect();
             let z: f64 = l.iter().map(|v| v.exp()).sum();
-            for c in 0..3 {
+            for (c, lc) in l.iter().enumerate() {
                 let p = m.probabilities()[c * 6 + cell] as f64;
-                assert!((p - l[c].exp() / z).abs() < 1e-6, "cell {cell} class {c}");
+                assert!((p - lc.exp() / z).abs() < 1e-6, "cell {cell} class {c}");
             }
         }
         // Equal logits: uniform, tie goes to class 0.

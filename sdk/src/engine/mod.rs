@@ -305,4 +305,25 @@ mod tests {
         let e = Engine::builder(&path).with_provider(Provider::Cuda).with_provider_fallback(true).commit().unwrap_err();
         assert_eq!(e.code(), crate::ErrorCode::Model, "{e}");
     }
+
+    /// With the `cuda` feature on and a CPU-only ONNX Runtime (as provisioned here), CUDA cannot
+    /// register: without fallback that is an [`Error::Provider`]; with fallback loading goes on
+    /// on the CPU (and then fails on the bad model file, proving the provider step passed).
+    #[test]
+    #[cfg(feature = "cuda")]
+    fn cuda_on_a_cpu_only_runtime_is_a_provider_error_unless_fallback() {
+        use ort::ep::ExecutionProvider;
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("m.onnx");
+        std::fs::write(&path, b"x").unwrap();
+        runtime::environment(None).unwrap();
+        if ort::ep::CUDA::is_available().unwrap_or(false) {
+            return; // a GPU build: covered by the device checks, not here
+        }
+        let e = Engine::builder(&path).with_provider(Provider::Cuda).commit().unwrap_err();
+        assert_eq!(e.code(), crate::ErrorCode::Provider, "{e}");
+        assert!(e.to_string().contains("cuda"), "{e}");
+        let e = Engine::builder(&path).with_provider(Provider::Cuda).with_provider_fallback(true).commit().unwrap_err();
+        assert_eq!(e.code(), crate::ErrorCode::Model, "{e}");
+    }
 }

@@ -104,7 +104,7 @@ pub fn render_local_map(map: &LocalMap, points_in_ego: Option<&[Point]>) -> Canv
 fn draw_scale_bar(canvas: &mut Canvas, grid: &crate::grid::GridSpec, s: usize, x: i64, bottom: i64) {
     let width_m = grid.y_max_m - grid.y_min_m;
     let nice = [0.5f32, 1.0, 2.0, 5.0, 10.0, 20.0, 50.0, 100.0, 200.0, 500.0, 1000.0];
-    let length_m = nice.iter().copied().filter(|&l| l <= width_m / 3.0).last().unwrap_or(nice[0]);
+    let length_m = nice.iter().copied().rfind(|&l| l <= width_m / 3.0).unwrap_or(nice[0]);
     let length_px = (length_m / grid.resolution_m * s as f32).round() as i64;
     let (x0, y) = (x + 10, bottom - 12);
     let x1 = x0 + length_px;
