@@ -152,3 +152,15 @@ fn scratch_fp16_close_to_fp32_and_threads_agree() {
         assert_eq!(h.join().unwrap(), a);
     }
 }
+
+#[test]
+fn scratch_render() {
+    use lidar2map::local_map::LocalMap;
+    let (_dir, models) = export();
+    let e = Engine::builder(&models.fp32).commit().unwrap();
+    let (f, i) = scratch_inputs(20000, e.meta().grid.cells());
+    let logits = e.run_model_inputs(&f, &i).unwrap();
+    let m = LocalMap::from_logits(e.meta().grid, e.meta().classes.clone(), &logits).unwrap();
+    let pts: Vec<lidar2map::points::Point> = (0..3000).map(|k| { let a = k as f32 * 0.01; lidar2map::points::Point { x_m: 25.0 * a.cos(), y_m: 12.0 * a.sin(), z_m: 0.0, intensity: 0.0, time_lag_s: 0.0 } }).collect();
+    lidar2map::render::render_local_map(&m, Some(&pts)).save_png("/tmp/engine-scratch.png").unwrap();
+}

@@ -36,7 +36,7 @@ pub fn render_local_map(map: &LocalMap, points_in_ego: Option<&[Point]>) -> Canv
     }
     entries.push(("ego vehicle", palette::FOREGROUND));
     let info = format!(
-        "local map, ego frame\nup: forward (+x)\nleft: left (+y)\n{} x {} cells\n{} m cells\nx {} .. {} m\ny {} .. {} m",
+        "local map, ego frame\nup: forward (+x)\nleft: left (+y)\ncells: {} (x) by {} (y)\ncell size {} m\nx {} .. {} m\ny {} .. {} m",
         cols, rows, grid.resolution_m, grid.x_min_m, grid.x_max_m, grid.y_min_m, grid.y_max_m
     );
     let (legend_w, legend_h) = legend_size(&entries);
