@@ -10,6 +10,7 @@ pub mod engine;
 pub mod error;
 pub mod grid;
 pub mod local_map;
+pub mod metrics;
 pub mod model_meta;
 pub mod points;
 pub mod pose;
@@ -18,3 +19,4 @@ pub mod render;
 
 pub use error::{Error, ErrorCode, Result};
 pub use grid::GridSpec;
+pub use points::{read_points, Point, PointCloud, PointFormat};
