@@ -1,10 +1,7 @@
 //! Training, data and ONNX export for lidar2map (Burn 0.22, CPU `flex` backend).
 
-<<<<<<< HEAD
-pub mod model;
-pub mod onnx;
-=======
 pub mod data;
 pub mod distill;
+pub mod model;
+pub mod onnx;
 pub mod teacher;
->>>>>>> main
