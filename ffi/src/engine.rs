@@ -5,13 +5,15 @@ use std::path::PathBuf;
 
 use lidar2map::engine::{Engine, Provider};
 use lidar2map::model_meta::Precision;
+use lidar2map::sweeps::{accumulate_sweeps, Sweep};
 use lidar2map::GridSpec;
 
 use crate::args;
 use crate::error::{l2m_status_t, FfiError, FfiResult};
 use crate::local_map::l2m_local_map_t;
 use crate::panic::{guard, guard_free};
-use crate::points::{read_points, read_pose_matrix, l2m_point_buffer_t};
+use crate::points::{l2m_point_buffer_t, read_points};
+use crate::pose::{l2m_pose_t, read_pose_matrix};
 
 /// An execution provider: one of the `L2M_PROVIDER_*` values.
 #[allow(non_camel_case_types)]
@@ -351,8 +353,89 @@ pub unsafe extern "C" fn l2m_engine_infer(
         };
         // SAFETY: the buffer describes readable memory per the contract.
         let points_in_ego = unsafe { read_points(buffer, pose.as_ref(), F) }?;
-        // Pending the pillars merge (Engine::infer_points): replaced by the real call then.
-        let _ = (&points_in_ego, &e.engine, out);
-        Err(FfiError::new(l2m_status_t::L2M_ERR_INTERNAL, "l2m_engine_infer: not yet available (pillarization pending)"))
+        let (map, _timings) = e.engine.infer_points(&points_in_ego)?;
+        // SAFETY: non-NULL, writable per the contract.
+        unsafe { out.write(Box::into_raw(Box::new(l2m_local_map_t::new(map)))) };
+        Ok(())
+    })
+}
+
+/// One LiDAR sweep for [`l2m_engine_infer_sweeps`]: its points in the sensor frame, the
+/// sensor's extrinsic, the ego pose at the sweep's time, and that time.
+#[allow(non_camel_case_types)]
+#[repr(C)]
+#[derive(Clone, Copy, Debug)]
+pub struct l2m_sweep_t {
+    /// The points in the sensor frame (their time lag field, if any, is ignored).
+    pub points: l2m_point_buffer_t,
+    /// `ego_from_sensor`, row-major 4 x 4 (nuScenes `lidar2ego` / `calibrated_sensor`).
+    pub ego_from_sensor: [f64; 16],
+    /// `world_from_ego` at this sweep's time (nuScenes `ego_pose`).
+    pub world_from_ego: l2m_pose_t,
+    /// The sweep's timestamp, seconds.
+    pub timestamp_s: f64,
+}
+
+/// Runs one frame made of several sweeps, as the model was trained: `sweeps[0]` is the
+/// keyframe, then earlier sweeps newest to oldest (at most the model's `sweeps` are used).
+/// Each sweep's points are cleared of near-sensor returns (the model's `min_distance_m`), moved
+/// into the keyframe's ego frame through the poses, and given their time lag; then as
+/// [`l2m_engine_infer`]. Stores the new local map in `*out_map`.
+///
+/// Errors: `L2M_ERR_NULL_POINTER`, `L2M_ERR_INVALID_ARGUMENT` (no sweep, a bad buffer naming
+/// the sweep, a non-rigid matrix, a bad quaternion or timestamp, sweeps out of time order),
+/// `L2M_ERR_INFERENCE`. `*out_map` is written on success only.
+///
+/// # Safety
+/// `engine` must be a live engine; `sweeps` must point to `sweep_count` sweeps whose buffers
+/// describe readable memory; `out_map` must point to writable storage for a pointer.
+#[no_mangle]
+pub unsafe extern "C" fn l2m_engine_infer_sweeps(
+    engine: *const l2m_engine_t,
+    sweeps: *const l2m_sweep_t,
+    sweep_count: usize,
+    out_map: *mut *mut l2m_local_map_t,
+) -> l2m_status_t {
+    const F: &str = "l2m_engine_infer_sweeps";
+    guard(F, || {
+        // SAFETY: per the contract.
+        let e = unsafe { args::borrow(engine, F, "engine") }?;
+        if sweeps.is_null() {
+            return Err(FfiError::null(F, "sweeps"));
+        }
+        if sweep_count == 0 {
+            return Err(FfiError::invalid(F, "sweep_count is 0: expected at least the keyframe's sweep"));
+        }
+        let out = args::out(out_map, F, "out_map")?;
+        // SAFETY: `sweep_count` sweeps per the contract.
+        let given = unsafe { std::slice::from_raw_parts(sweeps, sweep_count) };
+        let spec = e.engine.meta().sweeps;
+        let used = &given[..given.len().min(spec.sweeps.max(1) as usize)];
+        let mut points = Vec::with_capacity(used.len());
+        let mut poses = Vec::with_capacity(used.len());
+        for (i, s) in used.iter().enumerate() {
+            let name = format!("{F} (sweeps[{i}])");
+            // SAFETY: the buffer describes readable memory per the contract.
+            points.push(unsafe { read_points(&s.points, None, &name) }?);
+            // SAFETY: an inline array of 16 doubles.
+            let ego_from_sensor = unsafe { read_pose_matrix(s.ego_from_sensor.as_ptr(), &name, "ego_from_sensor") }?;
+            let world_from_ego = s.world_from_ego.to_pose().map_err(|err| FfiError::invalid(&name, format!("world_from_ego: {err}")))?;
+            poses.push((ego_from_sensor, world_from_ego, s.timestamp_s));
+        }
+        let frame: Vec<Sweep<'_>> = points
+            .iter()
+            .zip(&poses)
+            .map(|(p, (ego_from_sensor, world_from_ego, timestamp_s))| Sweep {
+                points_in_sensor: p,
+                ego_from_sensor: *ego_from_sensor,
+                world_from_ego: *world_from_ego,
+                timestamp_s: *timestamp_s,
+            })
+            .collect();
+        let accumulated = accumulate_sweeps(&frame, &spec)?;
+        let (map, _timings) = e.engine.infer_points(&accumulated.points_in_ego)?;
+        // SAFETY: non-NULL, writable per the contract.
+        unsafe { out.write(Box::into_raw(Box::new(l2m_local_map_t::new(map)))) };
+        Ok(())
     })
 }

@@ -3,27 +3,15 @@
 use std::ffi::{c_char, CString};
 
 use lidar2map::global_map::{GlobalMap, GlobalMapConfig, LoadOptions, LocalMapView, Storage, UNOBSERVED_LABEL};
-use lidar2map::pose::Pose;
 
 use crate::args;
 use crate::error::{l2m_status_t, FfiError};
 use crate::local_map::l2m_local_map_t;
 use crate::panic::{guard, guard_free};
+use crate::pose::l2m_pose_t;
 
 /// The label a global map reports for a cell no local map has covered.
 pub const L2M_UNOBSERVED_LABEL: u8 = 255;
-
-/// A rigid pose `a_from_b`: translation in metres and a unit quaternion (w, x, y, z; normalised
-/// by the library), the nuScenes / AV2 convention. For `world_from_ego`, nuScenes' `ego_pose`.
-#[allow(non_camel_case_types)]
-#[repr(C)]
-#[derive(Clone, Copy, Debug, Default, PartialEq)]
-pub struct l2m_pose_t {
-    /// Translation (x, y, z), metres.
-    pub translation_m: [f64; 3],
-    /// Rotation as a quaternion (w, x, y, z).
-    pub rotation_wxyz: [f64; 4],
-}
 
 /// Options of [`l2m_global_map_create`]; start from [`l2m_global_map_options_default`].
 #[allow(non_camel_case_types)]
@@ -195,7 +183,7 @@ pub unsafe extern "C" fn l2m_global_map_integrate(
         let l = unsafe { args::borrow(local, F, "local") }?;
         // SAFETY: per the contract.
         let pose = unsafe { args::borrow(world_from_ego, F, "world_from_ego") }?;
-        let pose = Pose::from_translation_quaternion(pose.translation_m, pose.rotation_wxyz)?;
+        let pose = pose.to_pose()?;
         let view = LocalMapView::new(l.map.grid(), l.map.classes(), l.map.probabilities())?;
         g.map.integrate(view, &pose)?;
         Ok(())

@@ -26,6 +26,7 @@ pub mod error;
 pub mod local_map;
 mod panic;
 pub mod points;
+pub mod pose;
 
 use std::ffi::c_char;
 
@@ -33,6 +34,7 @@ pub use engine::*;
 pub use error::{l2m_last_error_message, l2m_status_name, l2m_status_t};
 pub use local_map::*;
 pub use points::*;
+pub use pose::*;
 
 /// Major version of this header (and of the library it was generated with).
 pub const L2M_VERSION_MAJOR: u32 = 0;

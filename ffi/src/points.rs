@@ -140,20 +140,6 @@ pub(crate) unsafe fn read_points(
     Ok(points)
 }
 
-/// Reads a row-major 4 x 4 rigid transform (16 doubles).
-///
-/// # Safety
-/// `matrix` must point to 16 readable doubles.
-pub(crate) unsafe fn read_pose_matrix(matrix: *const f64, function: &str, argument: &str) -> FfiResult<Pose> {
-    // SAFETY: the caller guarantees 16 doubles.
-    let v = unsafe { std::slice::from_raw_parts(matrix, 16) };
-    let mut m = [[0f64; 4]; 4];
-    for (r, row) in m.iter_mut().enumerate() {
-        row.copy_from_slice(&v[r * 4..r * 4 + 4]);
-    }
-    Pose::from_matrix_row_major(&m).map_err(|e| FfiError::invalid(function, format!("`{argument}`: {e}")))
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
