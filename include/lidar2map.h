@@ -332,6 +332,45 @@ typedef struct l2m_point_buffer_t {
 } l2m_point_buffer_t;
 
 /**
+ * A rigid pose `a_from_b`: translation in metres and a unit quaternion (w, x, y, z; normalised
+ * by the library), the nuScenes / AV2 convention. For `world_from_ego`: nuScenes' `ego_pose`,
+ * AV2's `city_SE3_egovehicle`.
+ */
+typedef struct l2m_pose_t {
+  /**
+   * Translation (x, y, z), metres.
+   */
+  double translation_m[3];
+  /**
+   * Rotation as a quaternion (w, x, y, z).
+   */
+  double rotation_wxyz[4];
+} l2m_pose_t;
+
+/**
+ * One LiDAR sweep for [`l2m_engine_infer_sweeps`]: its points in the sensor frame, the
+ * sensor's extrinsic, the ego pose at the sweep's time, and that time.
+ */
+typedef struct l2m_sweep_t {
+  /**
+   * The points in the sensor frame (their time lag field, if any, is ignored).
+   */
+  struct l2m_point_buffer_t points;
+  /**
+   * `ego_from_sensor`, row-major 4 x 4 (nuScenes `lidar2ego` / `calibrated_sensor`).
+   */
+  double ego_from_sensor[16];
+  /**
+   * `world_from_ego` at this sweep's time (nuScenes `ego_pose`).
+   */
+  struct l2m_pose_t world_from_ego;
+  /**
+   * The sweep's timestamp, seconds.
+   */
+  double timestamp_s;
+} l2m_sweep_t;
+
+/**
  * Size and placement of a local map (see [`l2m_local_map_info`]).
  */
 typedef struct l2m_local_map_info_t {
@@ -464,6 +503,26 @@ l2m_status_t l2m_engine_infer(const struct l2m_engine_t *engine,
                               const struct l2m_point_buffer_t *points,
                               const double *ego_from_sensor,
                               struct l2m_local_map_t **out_map);
+
+/**
+ * Runs one frame made of several sweeps, as the model was trained: `sweeps[0]` is the
+ * keyframe, then earlier sweeps newest to oldest (at most the model's `sweeps` are used).
+ * Each sweep's points are cleared of near-sensor returns (the model's `min_distance_m`), moved
+ * into the keyframe's ego frame through the poses, and given their time lag; then as
+ * [`l2m_engine_infer`]. Stores the new local map in `*out_map`.
+ *
+ * Errors: `L2M_ERR_NULL_POINTER`, `L2M_ERR_INVALID_ARGUMENT` (no sweep, a bad buffer naming
+ * the sweep, a non-rigid matrix, a bad quaternion or timestamp, sweeps out of time order),
+ * `L2M_ERR_INFERENCE`. `*out_map` is written on success only.
+ *
+ * # Safety
+ * `engine` must be a live engine; `sweeps` must point to `sweep_count` sweeps whose buffers
+ * describe readable memory; `out_map` must point to writable storage for a pointer.
+ */
+l2m_status_t l2m_engine_infer_sweeps(const struct l2m_engine_t *engine,
+                                     const struct l2m_sweep_t *sweeps,
+                                     size_t sweep_count,
+                                     struct l2m_local_map_t **out_map);
 
 /**
  * The message describing the last failed `l2m_` call on the calling thread, as a

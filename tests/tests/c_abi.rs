@@ -48,7 +48,9 @@ fn nuscenes_sample() -> (PathBuf, [[f64; 4]; 4]) {
         .map(|e| e.unwrap().path())
         .find(|p| p.to_string_lossy().contains("LIDAR_TOP") && p.to_string_lossy().ends_with(".pcd.bin"))
         .expect("nuScenes LIDAR_TOP sample");
-    let info: serde_json::Value = serde_json::from_slice(&std::fs::read(dir.join("info.json")).unwrap()).unwrap();
+    // Python's json wrote bare `NaN`s (box velocities), which strict JSON lacks.
+    let text = std::fs::read_to_string(dir.join("info.json")).unwrap().replace("NaN", "null");
+    let info: serde_json::Value = serde_json::from_str(&text).unwrap();
     let m = &info["data_list"][0]["lidar_points"]["lidar2ego"];
     let mut out = [[0f64; 4]; 4];
     for (r, row) in out.iter_mut().enumerate() {
