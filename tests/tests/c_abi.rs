@@ -10,7 +10,7 @@ use std::sync::OnceLock;
 use lidar2map::engine::Engine;
 use lidar2map::points::Point;
 use lidar2map::pose::Pose;
-use lidar2map_export::model::StudentConfig;
+use lidar2map_export::model::{StudentConfig, StudentWidths};
 use lidar2map_export::onnx::export_untrained;
 
 const WARNINGS: [&str; 4] = ["-Wall", "-Wextra", "-Werror", "-pedantic"];
@@ -107,15 +107,7 @@ fn fixture() -> &'static Fixture {
 
         // The Rust SDK on the same input: nuScenes reader, lidar2ego, 2 threads.
         let engine = Engine::builder(&models.fp32).with_threads(2).with_runtime_library(&ort).commit().unwrap();
-        let pose = Pose::from_matrix_row_major(&ego_from_sensor).unwrap();
-        let points_in_ego: Vec<Point> = read_nuscenes_points(&points)
-            .into_iter()
-            .map(|p| {
-                let [x_m, y_m, z_m] = pose.transform_point([p.x_m as f64, p.y_m as f64, p.z_m as f64]).map(|v| v as f32);
-                Point { x_m, y_m, z_m, ..p }
-            })
-            .collect();
-        let (map, _) = engine.infer_points(&points_in_ego).unwrap();
+        let (map, _) = engine.infer_points(&sample_points_in_ego()).unwrap();
         let rust_labels = map.labels().to_vec();
 
         build_libraries();
@@ -125,9 +117,19 @@ fn fixture() -> &'static Fixture {
     })
 }
 
-/// The sample's points in the sensor frame, through the SDK's nuScenes reader.
-fn read_nuscenes_points(path: &Path) -> Vec<Point> {
-    lidar2map::points::read_nuscenes_bin(path).unwrap().points
+/// The sample's points through the SDK's nuScenes reader, moved into the ego frame by lidar2ego.
+fn sample_points_in_ego() -> Vec<Point> {
+    let (path, ego_from_sensor) = nuscenes_sample();
+    let pose = Pose::from_matrix_row_major(&ego_from_sensor).unwrap();
+    lidar2map::points::read_nuscenes_bin(&path)
+        .unwrap()
+        .points
+        .into_iter()
+        .map(|p| {
+            let [x_m, y_m, z_m] = pose.transform_point([p.x_m as f64, p.y_m as f64, p.z_m as f64]).map(|v| v as f32);
+            Point { x_m, y_m, z_m, ..p }
+        })
+        .collect()
 }
 
 /// Builds liblidar2map_c.so and liblidar2map_c.a into target/release and writes
@@ -255,6 +257,14 @@ fn two_threads_on_one_engine_equal_one_thread() {
     }
 }
 
+/// A real exported model small enough for valgrind (ONNX Runtime runs some 50x slower there):
+/// the map setting's extent at 1.2 m (25 x 50 cells), width 8, a 2-layer BEV-FPD.
+fn tiny_config() -> StudentConfig {
+    let grid = lidar2map::GridSpec { resolution_m: 1.2, ..lidar2map::GridSpec::MAP_SETTING };
+    let widths = StudentWidths { point: 8, blocks: [8, 8, 8], neck: [8, 8], fpd_stem: 8, fpd_stages: [8; 6], fpd_head: [8, 8] };
+    StudentConfig::new(grid, lidar2map::model_meta::map_classes(), 2, widths)
+}
+
 #[test]
 fn the_c_program_is_clean_under_valgrind() {
     let f = fixture();
@@ -263,24 +273,30 @@ fn the_c_program_is_clean_under_valgrind() {
         println!("valgrind not installed: skipped");
         return;
     }
-    let labels = f.dir.path().join("labels_valgrind.bin");
-    let out = run(Command::new(valgrind)
-        .args([
-            "--error-exitcode=1",
-            "--leak-check=full",
-            "--errors-for-leak-kinds=definite",
-            "--show-leak-kinds=definite",
-        ])
+    let dir = tempfile::tempdir().unwrap();
+    let tiny = export_untrained(&tiny_config(), 7, dir.path()).unwrap();
+    let labels = dir.path().join("labels_valgrind.bin");
+    let out = Command::new(valgrind)
+        .args(["--error-exitcode=1", "--leak-check=full", "--errors-for-leak-kinds=definite", "--show-leak-kinds=definite"])
+        .arg(format!("--suppressions={}", repo_root().join("tests/c/valgrind-ort.supp").display()))
         .arg(f.exe("infer_shared"))
-        .arg(&f.model)
+        .arg(&tiny.fp32)
         .arg(&f.ort)
         .arg(&f.points)
         .arg(&f.matrix)
-        .arg(&labels));
+        .arg(&labels)
+        .output()
+        .unwrap();
     let text = String::from_utf8_lossy(&out.stderr);
+    println!("{}\n{text}", String::from_utf8_lossy(&out.stdout));
+    assert!(out.status.success(), "valgrind failed:\n{text}");
     assert!(text.contains("ERROR SUMMARY: 0 errors"), "{text}");
     assert!(text.contains("definitely lost: 0 bytes") || text.contains("no leaks are possible"), "{text}");
-    assert_eq!(std::fs::read(&labels).unwrap(), f.rust_labels);
+    assert!(!text.contains("Invalid read") && !text.contains("Invalid write"), "{text}");
+    // The run under valgrind computed what the Rust SDK computes with the same model.
+    let engine = Engine::builder(&tiny.fp32).with_threads(2).with_runtime_library(&f.ort).commit().unwrap();
+    let (map, _) = engine.infer_points(&sample_points_in_ego()).unwrap();
+    assert_eq!(std::fs::read(&labels).unwrap(), map.labels());
 }
 
 #[test]
