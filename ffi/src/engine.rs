@@ -205,17 +205,25 @@ pub unsafe extern "C" fn l2m_engine_create(
 
 fn create_impl(path: PathBuf, options: &l2m_engine_options_t) -> FfiResult<l2m_engine_t> {
     const F: &str = "l2m_engine_create";
-    let provider = PROVIDERS
-        .iter()
-        .find(|(c, _)| *c == options.provider)
-        .map(|(_, p)| *p)
-        .ok_or_else(|| FfiError::invalid(F, format!("options->provider: expected 0 (cpu), 1 (cuda) or 2 (tensorrt), found {}", options.provider)))?;
+    let provider =
+        PROVIDERS.iter().find(|(c, _)| *c == options.provider).map(|(_, p)| *p).ok_or_else(|| {
+            FfiError::invalid(
+                F,
+                format!(
+                    "options->provider: expected 0 (cpu), 1 (cuda) or 2 (tensorrt), found {}",
+                    options.provider
+                ),
+            )
+        })?;
     let required = match options.precision {
         L2M_PRECISION_ANY => None,
         L2M_PRECISION_FP32 => Some(Precision::Fp32),
         L2M_PRECISION_FP16 => Some(Precision::Fp16),
         other => {
-            return Err(FfiError::invalid(F, format!("options->precision: expected 0 (any), 1 (fp32) or 2 (fp16), found {other}")))
+            return Err(FfiError::invalid(
+                F,
+                format!("options->precision: expected 0 (any), 1 (fp32) or 2 (fp16), found {other}"),
+            ))
         }
     };
     let mut builder = Engine::builder(&path)
@@ -227,7 +235,9 @@ fn create_impl(path: PathBuf, options: &l2m_engine_options_t) -> FfiResult<l2m_e
     }
     if !options.runtime_library.is_null() {
         // SAFETY: a non-NULL runtime_library is NUL-terminated per l2m_engine_create's contract.
-        builder = builder.with_runtime_library(unsafe { args::path(options.runtime_library, F, "options->runtime_library") }?);
+        builder = builder.with_runtime_library(unsafe {
+            args::path(options.runtime_library, F, "options->runtime_library")
+        }?);
     }
     let engine = builder.commit()?;
     let found = engine.meta().precision;
@@ -266,7 +276,10 @@ pub unsafe extern "C" fn l2m_engine_free(engine: *mut l2m_engine_t) {
 /// # Safety
 /// `engine` must be a live engine; `out_info` must point to writable storage.
 #[no_mangle]
-pub unsafe extern "C" fn l2m_engine_info(engine: *const l2m_engine_t, out_info: *mut l2m_engine_info_t) -> l2m_status_t {
+pub unsafe extern "C" fn l2m_engine_info(
+    engine: *const l2m_engine_t,
+    out_info: *mut l2m_engine_info_t,
+) -> l2m_status_t {
     const F: &str = "l2m_engine_info";
     guard(F, || {
         // SAFETY: per the contract.
@@ -306,7 +319,10 @@ pub unsafe extern "C" fn l2m_engine_class_name(
         let e = unsafe { args::borrow(engine, F, "engine") }?;
         let out = args::out(out_name, F, "out_name")?;
         let name = e.class_names.get(class_index).ok_or_else(|| {
-            FfiError::invalid(F, format!("class_index {class_index}: the model has {} classes", e.class_names.len()))
+            FfiError::invalid(
+                F,
+                format!("class_index {class_index}: the model has {} classes", e.class_names.len()),
+            )
         })?;
         // SAFETY: non-NULL, writable per the contract.
         unsafe { out.write(name.as_ptr()) };
@@ -418,8 +434,12 @@ pub unsafe extern "C" fn l2m_engine_infer_sweeps(
             // SAFETY: the buffer describes readable memory per the contract.
             points.push(unsafe { read_points(&s.points, None, &name) }?);
             // SAFETY: an inline array of 16 doubles.
-            let ego_from_sensor = unsafe { read_pose_matrix(s.ego_from_sensor.as_ptr(), &name, "ego_from_sensor") }?;
-            let world_from_ego = s.world_from_ego.to_pose().map_err(|err| FfiError::invalid(&name, format!("world_from_ego: {err}")))?;
+            let ego_from_sensor =
+                unsafe { read_pose_matrix(s.ego_from_sensor.as_ptr(), &name, "ego_from_sensor") }?;
+            let world_from_ego = s
+                .world_from_ego
+                .to_pose()
+                .map_err(|err| FfiError::invalid(&name, format!("world_from_ego: {err}")))?;
             poses.push((ego_from_sensor, world_from_ego, s.timestamp_s));
         }
         let frame: Vec<Sweep<'_>> = points

@@ -105,7 +105,10 @@ impl FfiError {
 
     /// `argument` of `function` was NULL.
     pub(crate) fn null(function: &str, argument: &str) -> Self {
-        FfiError::new(l2m_status_t::L2M_ERR_NULL_POINTER, format!("{function}: argument `{argument}` is NULL"))
+        FfiError::new(
+            l2m_status_t::L2M_ERR_NULL_POINTER,
+            format!("{function}: argument `{argument}` is NULL"),
+        )
     }
 
     /// An invalid argument of `function`.

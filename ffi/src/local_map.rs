@@ -44,7 +44,10 @@ pub struct l2m_local_map_info_t {
 /// # Safety
 /// `map` must be a live local map; `out_info` must point to writable storage.
 #[no_mangle]
-pub unsafe extern "C" fn l2m_local_map_info(map: *const l2m_local_map_t, out_info: *mut l2m_local_map_info_t) -> l2m_status_t {
+pub unsafe extern "C" fn l2m_local_map_info(
+    map: *const l2m_local_map_t,
+    out_info: *mut l2m_local_map_info_t,
+) -> l2m_status_t {
     const F: &str = "l2m_local_map_info";
     guard(F, || {
         // SAFETY: per the contract.
@@ -74,7 +77,10 @@ pub unsafe extern "C" fn l2m_local_map_class_name(
         let m = unsafe { args::borrow(map, F, "map") }?;
         let out = args::out(out_name, F, "out_name")?;
         let name = m.class_names.get(class_index).ok_or_else(|| {
-            FfiError::invalid(F, format!("class_index {class_index}: the map has {} classes", m.class_names.len()))
+            FfiError::invalid(
+                F,
+                format!("class_index {class_index}: the map has {} classes", m.class_names.len()),
+            )
         })?;
         // SAFETY: non-NULL, writable per the contract.
         unsafe { out.write(name.as_ptr()) };
@@ -142,7 +148,13 @@ pub unsafe extern "C" fn l2m_local_map_probabilities(
 ///
 /// # Safety
 /// `buffer` must be NULL or point to `capacity` writable elements.
-unsafe fn copy_out<T: Copy>(src: &[T], buffer: *mut T, capacity: usize, out_written: *mut usize, f: &str) -> crate::error::FfiResult {
+unsafe fn copy_out<T: Copy>(
+    src: &[T],
+    buffer: *mut T,
+    capacity: usize,
+    out_written: *mut usize,
+    f: &str,
+) -> crate::error::FfiResult {
     let buffer = args::out(buffer, f, "buffer")?;
     let written = args::out(out_written, f, "out_written")?;
     if capacity < src.len() {

@@ -23,7 +23,9 @@ pub(crate) fn guard(function: &str, body: impl FnOnce() -> FfiResult) -> l2m_sta
                 .map(|s| s.to_string())
                 .or_else(|| payload.downcast_ref::<String>().cloned())
                 .unwrap_or_else(|| "(no message)".into());
-            set_last_error(&format!("{function}: internal error: lidar2map panicked: {what} (please report this bug)"));
+            set_last_error(&format!(
+                "{function}: internal error: lidar2map panicked: {what} (please report this bug)"
+            ));
             l2m_status_t::L2M_ERR_PANIC
         }
     }

@@ -39,7 +39,11 @@ pub struct l2m_point_buffer_t {
 /// A buffer description of `count` points with x, y, z, intensity as the first four floats of
 /// each `stride_bytes`-byte point and no time lag.
 #[no_mangle]
-pub extern "C" fn l2m_point_buffer_xyzi(data: *const c_void, count: usize, stride_bytes: usize) -> l2m_point_buffer_t {
+pub extern "C" fn l2m_point_buffer_xyzi(
+    data: *const c_void,
+    count: usize,
+    stride_bytes: usize,
+) -> l2m_point_buffer_t {
     l2m_point_buffer_t {
         data,
         count,
@@ -108,7 +112,10 @@ pub(crate) unsafe fn read_points(
         .ok_or_else(|| {
             FfiError::invalid(
                 function,
-                format!("points: {} points of {} bytes overflow the address space", buffer.count, buffer.stride_bytes),
+                format!(
+                    "points: {} points of {} bytes overflow the address space",
+                    buffer.count, buffer.stride_bytes
+                ),
             )
         })?;
     // SAFETY: the caller guarantees `bytes_len` readable bytes at `data` (u8 has no alignment).
@@ -123,7 +130,8 @@ pub(crate) unsafe fn read_points(
     let points = (0..buffer.count)
         .map(|i| {
             let base = i * buffer.stride_bytes;
-            let (x, y, z) = (read(base + buffer.x_offset), read(base + buffer.y_offset), read(base + buffer.z_offset));
+            let (x, y, z) =
+                (read(base + buffer.x_offset), read(base + buffer.y_offset), read(base + buffer.z_offset));
             let [x_m, y_m, z_m] = match ego_from_sensor {
                 Some(pose) => pose.transform_point([x as f64, y as f64, z as f64]).map(|v| v as f32),
                 None => [x, y, z],
@@ -157,7 +165,11 @@ mod tests {
         assert_eq!(p[0].x_m, 11.0);
         b.stride_bytes = 16;
         let e = unsafe { read_points(&b, None, "t") }.unwrap_err();
-        assert!(e.message.contains("time_lag_offset 16") && e.message.contains("stride_bytes 16"), "{}", e.message);
+        assert!(
+            e.message.contains("time_lag_offset 16") && e.message.contains("stride_bytes 16"),
+            "{}",
+            e.message
+        );
         b.count = 0;
         assert!(unsafe { read_points(&b, None, "t") }.unwrap_err().message.contains("count is 0"));
     }

@@ -19,14 +19,24 @@ fn checked_in_header_matches_the_generated_one() {
     let checked_in = std::fs::read_to_string(&checked_in_path).unwrap_or_default();
     if checked_in != generated {
         let kept = std::env::temp_dir().join("lidar2map.generated.h");
-        let kept = std::fs::write(&kept, &generated).map(|()| kept.display().to_string()).unwrap_or_else(|_| "(not kept)".into());
+        let kept = std::fs::write(&kept, &generated)
+            .map(|()| kept.display().to_string())
+            .unwrap_or_else(|_| "(not kept)".into());
         let first_diff = checked_in
             .lines()
             .zip(generated.lines())
             .enumerate()
             .find(|(_, (a, b))| a != b)
-            .map(|(i, (a, b))| format!("first difference at line {}:\n  checked in: {a}\n  generated:  {b}", i + 1))
-            .unwrap_or_else(|| format!("lengths differ: {} vs {} lines", checked_in.lines().count(), generated.lines().count()));
+            .map(|(i, (a, b))| {
+                format!("first difference at line {}:\n  checked in: {a}\n  generated:  {b}", i + 1)
+            })
+            .unwrap_or_else(|| {
+                format!(
+                    "lengths differ: {} vs {} lines",
+                    checked_in.lines().count(),
+                    generated.lines().count()
+                )
+            });
         panic!(
             "include/lidar2map.h is out of date with ffi/src ({first_diff}).\n\
              The generated header is at {kept}; `diff -u include/lidar2map.h {kept}` shows all changes.\n\

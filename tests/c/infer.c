@@ -51,7 +51,34 @@ int main(int argc, char** argv) {
   points = l2m_point_buffer_xyzi(raw, raw_size / 20, 20);
   printf("%zu points\n", points.count);
   EXPECT_STATUS(l2m_engine_infer(engine, &points, ego_from_sensor, &map), L2M_OK, NULL);
-  free(raw); /* the map does not borrow the points */
+
+  /* Two sweeps: the keyframe at t = 10 s at the world origin, and the same points 50 ms
+   * earlier with the vehicle 1 m further back; written to LABELS_OUT.sweeps. */
+  {
+    l2m_sweep_t sweeps[2];
+    l2m_local_map_t* multi = NULL;
+    const uint8_t* multi_labels = NULL;
+    size_t multi_count = 0;
+    char path[4096];
+    int s;
+    for (s = 0; s < 2; ++s) {
+      memset(&sweeps[s], 0, sizeof sweeps[s]);
+      sweeps[s].points = points;
+      memcpy(sweeps[s].ego_from_sensor, ego_from_sensor, sizeof ego_from_sensor);
+      sweeps[s].world_from_ego.rotation_wxyz[0] = 1.0;
+      sweeps[s].world_from_ego.translation_m[0] = -1.0 * s;
+      sweeps[s].timestamp_s = 10.0 - 0.05 * s;
+    }
+    EXPECT_STATUS(l2m_engine_infer_sweeps(engine, sweeps, 2, &multi), L2M_OK, NULL);
+    EXPECT_STATUS(l2m_engine_infer_sweeps(engine, sweeps, 0, &multi), L2M_ERR_INVALID_ARGUMENT, "sweep_count");
+    if (multi != NULL) {
+      EXPECT_STATUS(l2m_local_map_labels(multi, &multi_labels, &multi_count), L2M_OK, NULL);
+      snprintf(path, sizeof path, "%s.sweeps", argv[5]);
+      write_file(path, multi_labels, multi_count);
+      l2m_local_map_free(multi);
+    }
+  }
+  free(raw); /* the maps do not borrow the points */
   l2m_engine_free(engine); /* nor the engine */
   if (map == NULL) return 1;
 

@@ -10,6 +10,7 @@ use std::sync::OnceLock;
 use lidar2map::engine::Engine;
 use lidar2map::points::Point;
 use lidar2map::pose::Pose;
+use lidar2map::sweeps::{accumulate_sweeps, Sweep};
 use lidar2map_export::model::{StudentConfig, StudentWidths};
 use lidar2map_export::onnx::export_untrained;
 
@@ -22,7 +23,9 @@ fn repo_root() -> PathBuf {
 }
 
 fn shared_dir() -> PathBuf {
-    std::env::var_os("LIDAR2MAP_SHARED_DIR").map(PathBuf::from).unwrap_or_else(|| repo_root().join("../shared"))
+    std::env::var_os("LIDAR2MAP_SHARED_DIR")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| repo_root().join("../shared"))
 }
 
 /// `target/release`, found from this test binary (`target/release/deps/c_abi-*`).
@@ -36,7 +39,11 @@ fn ort_library() -> PathBuf {
     let path = std::env::var_os("ORT_DYLIB_PATH")
         .map(PathBuf::from)
         .unwrap_or_else(|| release_dir().join("libonnxruntime.so.1.31.1"));
-    assert!(path.is_file(), "ONNX Runtime library {} not found: run scripts/provision-ort.sh", path.display());
+    assert!(
+        path.is_file(),
+        "ONNX Runtime library {} not found: run scripts/provision-ort.sh",
+        path.display()
+    );
     path
 }
 
@@ -82,6 +89,8 @@ struct Fixture {
     missing: PathBuf,
     /// The Rust SDK's labels for the sample.
     rust_labels: Vec<u8>,
+    /// The Rust SDK's labels for the two-sweep frame of tests/c/infer.c.
+    rust_sweep_labels: Vec<u8>,
 }
 
 impl Fixture {
@@ -106,12 +115,24 @@ fn fixture() -> &'static Fixture {
         let missing = dir.path().join("no-such-model.onnx");
 
         // The Rust SDK on the same input: nuScenes reader, lidar2ego, 2 threads.
-        let engine = Engine::builder(&models.fp32).with_threads(2).with_runtime_library(&ort).commit().unwrap();
+        let engine =
+            Engine::builder(&models.fp32).with_threads(2).with_runtime_library(&ort).commit().unwrap();
         let (map, _) = engine.infer_points(&sample_points_in_ego()).unwrap();
         let rust_labels = map.labels().to_vec();
+        let rust_sweep_labels = sweep_labels(&engine, &ego_from_sensor);
 
         build_libraries();
-        let f = Fixture { dir, model: models.fp32, ort, points, matrix, not_onnx, missing, rust_labels };
+        let f = Fixture {
+            dir,
+            model: models.fp32,
+            ort,
+            points,
+            matrix,
+            not_onnx,
+            missing,
+            rust_labels,
+            rust_sweep_labels,
+        };
         compile_programs(&f);
         f
     })
@@ -126,10 +147,30 @@ fn sample_points_in_ego() -> Vec<Point> {
         .points
         .into_iter()
         .map(|p| {
-            let [x_m, y_m, z_m] = pose.transform_point([p.x_m as f64, p.y_m as f64, p.z_m as f64]).map(|v| v as f32);
+            let [x_m, y_m, z_m] =
+                pose.transform_point([p.x_m as f64, p.y_m as f64, p.z_m as f64]).map(|v| v as f32);
             Point { x_m, y_m, z_m, ..p }
         })
         .collect()
+}
+
+/// The two-sweep frame of tests/c/infer.c through the SDK: the sample as keyframe at t = 10 s
+/// (world origin) and again 50 ms earlier with the vehicle 1 m back.
+fn sweep_labels(engine: &Engine, ego_from_sensor: &[[f64; 4]; 4]) -> Vec<u8> {
+    let (path, _) = nuscenes_sample();
+    let points = lidar2map::points::read_nuscenes_bin(&path).unwrap().points;
+    let ego_from_sensor = Pose::from_matrix_row_major(ego_from_sensor).unwrap();
+    let sweeps: Vec<Sweep<'_>> = (0..2)
+        .map(|s| Sweep {
+            points_in_sensor: &points,
+            ego_from_sensor,
+            world_from_ego: Pose::from_translation_quaternion([-(s as f64), 0.0, 0.0], [1.0, 0.0, 0.0, 0.0])
+                .unwrap(),
+            timestamp_s: 10.0 - 0.05 * s as f64,
+        })
+        .collect();
+    let accumulated = accumulate_sweeps(&sweeps, &engine.meta().sweeps).unwrap();
+    engine.infer_points(&accumulated.points_in_ego).unwrap().0.labels().to_vec()
 }
 
 /// Builds liblidar2map_c.so and liblidar2map_c.a into target/release and writes
@@ -156,7 +197,8 @@ fn build_libraries() {
 
 /// `pkg-config` with target/release on its search path.
 fn pkg_config(args: &[&str]) -> Vec<String> {
-    let out = run(Command::new("pkg-config").env("PKG_CONFIG_PATH", release_dir()).args(args).arg("lidar2map"));
+    let out =
+        run(Command::new("pkg-config").env("PKG_CONFIG_PATH", release_dir()).args(args).arg("lidar2map"));
     String::from_utf8(out.stdout).unwrap().split_whitespace().map(String::from).collect()
 }
 
@@ -222,6 +264,13 @@ fn c_and_cpp_programs_produce_the_rust_sdks_labels() {
             assert_eq!(labels.len(), f.rust_labels.len(), "{program} {variant}: label count");
             let differing = labels.iter().zip(&f.rust_labels).filter(|(a, b)| a != b).count();
             assert_eq!(differing, 0, "{program} {variant}: {differing} labels differ from the Rust SDK's");
+            if program == "infer" {
+                let sweeps = std::fs::read(labels_path.with_extension("bin.sweeps")).unwrap();
+                assert!(
+                    sweeps == f.rust_sweep_labels,
+                    "{variant}: two-sweep labels differ from the Rust SDK's"
+                );
+            }
         }
     }
     // The map is not trivially uniform: the comparison means something.
@@ -251,7 +300,11 @@ fn misuse_from_c_gives_a_status_and_a_message_each() {
 fn two_threads_on_one_engine_equal_one_thread() {
     let f = fixture();
     for variant in ["shared", "static"] {
-        let out = run(Command::new(f.exe(&format!("threads_{variant}"))).arg(&f.model).arg(&f.ort).arg(&f.points).arg(&f.matrix));
+        let out = run(Command::new(f.exe(&format!("threads_{variant}")))
+            .arg(&f.model)
+            .arg(&f.ort)
+            .arg(&f.points)
+            .arg(&f.matrix));
         let text = String::from_utf8_lossy(&out.stdout);
         assert!(text.contains("0 failure(s)"), "{text}");
     }
@@ -261,7 +314,14 @@ fn two_threads_on_one_engine_equal_one_thread() {
 /// the map setting's extent at 1.2 m (25 x 50 cells), width 8, a 2-layer BEV-FPD.
 fn tiny_config() -> StudentConfig {
     let grid = lidar2map::GridSpec { resolution_m: 1.2, ..lidar2map::GridSpec::MAP_SETTING };
-    let widths = StudentWidths { point: 8, blocks: [8, 8, 8], neck: [8, 8], fpd_stem: 8, fpd_stages: [8; 6], fpd_head: [8, 8] };
+    let widths = StudentWidths {
+        point: 8,
+        blocks: [8, 8, 8],
+        neck: [8, 8],
+        fpd_stem: 8,
+        fpd_stages: [8; 6],
+        fpd_head: [8, 8],
+    };
     StudentConfig::new(grid, lidar2map::model_meta::map_classes(), 2, widths)
 }
 
@@ -277,7 +337,12 @@ fn the_c_program_is_clean_under_valgrind() {
     let tiny = export_untrained(&tiny_config(), 7, dir.path()).unwrap();
     let labels = dir.path().join("labels_valgrind.bin");
     let out = Command::new(valgrind)
-        .args(["--error-exitcode=1", "--leak-check=full", "--errors-for-leak-kinds=definite", "--show-leak-kinds=definite"])
+        .args([
+            "--error-exitcode=1",
+            "--leak-check=full",
+            "--errors-for-leak-kinds=definite",
+            "--show-leak-kinds=definite",
+        ])
         .arg(format!("--suppressions={}", repo_root().join("tests/c/valgrind-ort.supp").display()))
         .arg(f.exe("infer_shared"))
         .arg(&tiny.fp32)
