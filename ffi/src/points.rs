@@ -93,7 +93,7 @@ pub(crate) unsafe fn read_points(
     let mut end = 0usize;
     for (name, offset) in fields {
         let Some(offset) = offset else { continue };
-        let field_end = offset.checked_add(FLOAT_BYTES).unwrap_or(usize::MAX);
+        let field_end = offset.saturating_add(FLOAT_BYTES);
         if field_end > buffer.stride_bytes {
             return Err(FfiError::invalid(
                 function,

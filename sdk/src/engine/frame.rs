@@ -72,6 +72,8 @@ pub(crate) fn trim_points(points_in_ego: &[Point], max_points: usize) -> Cow<'_,
     if points_in_ego.len() <= max_points {
         return Cow::Borrowed(points_in_ego);
     }
+    // `!(b < a)` on purpose: a NaN lag does not break the order (it is dropped later).
+    #[allow(clippy::neg_cmp_op_on_partial_ord)]
     let sorted = points_in_ego.windows(2).all(|w| !(w[1].time_lag_s < w[0].time_lag_s));
     if sorted {
         return Cow::Borrowed(&points_in_ego[..max_points]);
