@@ -6,13 +6,17 @@
 //! points ([`points`], [`sweeps`]) → pillars ([`pillars`], on a [`grid::GridSpec`]) →
 //! local map ([`engine`], [`local_map`]) → global map ([`global_map`]).
 
+pub mod engine;
 pub mod error;
 pub mod grid;
+pub mod local_map;
 pub mod metrics;
 pub mod model_meta;
 pub mod pillars;
 pub mod points;
 pub mod pose;
+#[cfg(feature = "render")]
+pub mod render;
 pub mod sweeps;
 
 pub use error::{Error, ErrorCode, Result};
