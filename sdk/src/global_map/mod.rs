@@ -11,6 +11,9 @@
 //! OctoMap-style bounds, plus an observation count. Cells outside a local map's footprint do
 //! not change; an unobserved cell holds its prior.
 //!
+//! The input is a borrowed [`LocalMapView`]; an engine [`LocalMap`](crate::local_map::LocalMap)
+//! converts with `(&local_map).into()`.
+//!
 //! ```no_run
 //! # use lidar2map::global_map::{GlobalMap, GlobalMapConfig, LocalMapView};
 //! # use lidar2map::{GridSpec, pose::Pose};

@@ -1,162 +1,147 @@
-//! A PNG picture of a whole global map: labels coloured per class (black where unobserved),
-//! north up, the ego trajectory in white, a legend strip of class swatches on the left (the
-//! class names are in the PNG's `legend` text chunk).
+//! A picture of a whole global map (drawn with the shared [`crate::render`] canvas, palette and
+//! legend): north up, each cell coloured by its label (observed background in the panel grey,
+//! unobserved cells in the picture background), the ego trajectory in white with the last
+//! pose marked, and a panel with the legend and the map's facts.
 
 use std::path::Path;
 
-use super::query::UNOBSERVED_LABEL;
 use super::GlobalMap;
 use crate::error::{Error, Result};
+use crate::render::palette::{self, class_colour};
+use crate::render::{font, legend, legend_size, Canvas};
 
-/// Largest picture side, pixels; larger maps are drawn at one pixel per several cells.
-const MAX_SIDE_PX: usize = 8192;
-const LEGEND_PX: usize = 24;
-const SWATCH_PX: usize = 14;
+/// Largest map side in the picture, pixels; larger maps are drawn at one pixel per several cells.
+const MAX_SIDE_PX: usize = 4096;
+/// Margin around the map and the panel, pixels.
+const MARGIN: usize = 12;
+/// Colour of observed background cells.
+const OBSERVED_BACKGROUND: [u8; 3] = palette::PANEL;
 
-/// What [`GlobalMap::render_png`] drew.
+/// What [`GlobalMap::render`] drew.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct RenderInfo {
-    /// Picture width, pixels (legend strip included).
+    /// Picture width, pixels.
     pub width_px: u32,
     /// Picture height, pixels.
     pub height_px: u32,
     /// Map cells per pixel along each axis.
     pub cells_per_px: u32,
+    /// World x of the map area's left edge, metres.
+    pub x_min_m: f64,
+    /// World y of the map area's top edge, metres.
+    pub y_max_m: f64,
 }
 
-/// The colour of a class (0 = background).
-fn class_colour(class: u8) -> [u8; 3] {
-    const FIXED: [[u8; 3]; 4] = [[60, 60, 60], [255, 170, 0], [0, 190, 255], [255, 50, 90]];
-    match FIXED.get(class as usize) {
-        Some(c) => *c,
-        None => {
-            let h = (class as u32).wrapping_mul(2_654_435_761);
-            [(h >> 24) as u8 | 0x40, (h >> 16) as u8 | 0x40, (h >> 8) as u8 | 0x40]
-        }
+impl RenderInfo {
+    /// The picture pixel (x right, y down) of a world point.
+    pub fn pixel_of(&self, x_in_world_m: f64, y_in_world_m: f64, resolution_m: f64) -> (i64, i64) {
+        let m_per_px = resolution_m * self.cells_per_px as f64;
+        (
+            MARGIN as i64 + ((x_in_world_m - self.x_min_m) / m_per_px).floor() as i64,
+            MARGIN as i64 + ((self.y_max_m - y_in_world_m) / m_per_px).floor() as i64,
+        )
     }
 }
 
 impl GlobalMap {
-    /// Writes the whole map as a PNG to `path`.
-    pub fn render_png(&self, path: &Path) -> Result<RenderInfo> {
+    /// Draws the whole map (see the [module docs](self)). Tiles not in memory are read from
+    /// disk one at a time.
+    pub fn render(&self) -> Result<(Canvas, RenderInfo)> {
         let Some(bounds) = self.bounds() else {
             return Err(Error::InvalidArgument("render: the map has no tiles".into()));
         };
-        let res = self.config.resolution_m;
-        let n = self.config.tile_cells;
-        let (cells_x, cells_y) = (
-            ((bounds.x_max_m - bounds.x_min_m) / res).round() as usize,
-            ((bounds.y_max_m - bounds.y_min_m) / res).round() as usize,
-        );
+        let (res, n, classes) = (self.config.resolution_m, self.config.tile_cells, self.config.classes());
+        let cells_x = ((bounds.x_max_m - bounds.x_min_m) / res).round() as usize;
+        let cells_y = ((bounds.y_max_m - bounds.y_min_m) / res).round() as usize;
         let stride = cells_x.max(cells_y).div_ceil(MAX_SIDE_PX).max(1);
         let (map_w, map_h) = (cells_x.div_ceil(stride), cells_y.div_ceil(stride));
-        let classes = self.config.classes();
-        let width = map_w + LEGEND_PX;
-        let height = map_h.max(classes * (SWATCH_PX + 4) + 4);
-        let mut rgb = vec![0u8; width * height * 3];
-        let mut put = |x: usize, y: usize, c: [u8; 3]| {
-            if x < width && y < height {
-                let i = (y * width + x) * 3;
-                rgb[i..i + 3].copy_from_slice(&c);
-            }
+
+        let mut names: Vec<String> = self.config.class_names.clone();
+        if let Some(first) = names.first_mut() {
+            *first = format!("{first} (observed)");
+        }
+        let mut entries: Vec<(&str, [u8; 3])> = names
+            .iter()
+            .enumerate()
+            .map(|(i, name)| (name.as_str(), if i == 0 { OBSERVED_BACKGROUND } else { class_colour(i) }))
+            .collect();
+        entries.extend([("unobserved", palette::BACKGROUND), ("ego trajectory", palette::FOREGROUND)]);
+        let info = format!(
+            "global map, world frame\nnorth up\ncell {res} m, {} m per px\n{} tiles of {} m\n{} poses\nx {:.1} .. {:.1} m\ny {:.1} .. {:.1} m",
+            res * stride as f64,
+            self.tile_count(),
+            self.config.tile_size_m(),
+            self.trajectory.len(),
+            bounds.x_min_m,
+            bounds.x_max_m,
+            bounds.y_min_m,
+            bounds.y_max_m
+        );
+        let (legend_w, legend_h) = legend_size(&entries);
+        let panel_w = legend_w.max(font::text_width(&info, 1));
+        let panel_h = legend_h + MARGIN + font::text_height(&info, 1);
+        let width = MARGIN + map_w + MARGIN + panel_w + MARGIN;
+        let height = MARGIN + map_h.max(panel_h) + MARGIN;
+        let mut canvas = Canvas::new(width, height, palette::BACKGROUND);
+        let render_info = RenderInfo {
+            width_px: width as u32,
+            height_px: height as u32,
+            cells_per_px: stride as u32,
+            x_min_m: bounds.x_min_m,
+            y_max_m: bounds.y_max_m,
         };
-        // Map cells, tile by tile (tiles not in memory are read from disk one at a time).
-        let (gx0, gy0) = ((bounds.x_min_m / res).round() as i64, (bounds.y_min_m / res).round() as i64);
+
+        // Cells, tile by tile, every `stride`-th cell counted from the top-left corner.
+        let (gx0, gy_top) =
+            ((bounds.x_min_m / res).round() as i64, (bounds.y_max_m / res).round() as i64 - 1);
         let mut log_odds = vec![0.0f32; classes];
         for key in self.tile_keys() {
             let Some(tile) = self.read_tile(key)? else { continue };
             for row in 0..n {
-                let gy = key.ty as i64 * n as i64 + row as i64;
-                let from_top = (gy0 + cells_y as i64 - 1 - gy) as usize;
+                let from_top = (gy_top - (key.ty as i64 * n as i64 + row as i64)) as usize;
                 if !from_top.is_multiple_of(stride) {
                     continue;
                 }
                 for col in 0..n {
                     let from_left = (key.tx as i64 * n as i64 + col as i64 - gx0) as usize;
-                    if !from_left.is_multiple_of(stride) {
+                    let cell = row * n + col;
+                    if !from_left.is_multiple_of(stride) || tile.counts.get(cell).is_none_or(|&c| c == 0) {
                         continue;
                     }
-                    let cell = row * n + col;
-                    let label = if tile.counts.get(cell).copied().unwrap_or(0) == 0 {
-                        UNOBSERVED_LABEL
-                    } else {
-                        tile.cell_log_odds(cell, &mut log_odds);
-                        let mut best = 0;
-                        for c in 1..classes {
-                            if log_odds[c] > log_odds[best] {
-                                best = c;
-                            }
-                        }
-                        best as u8
-                    };
-                    if label != UNOBSERVED_LABEL {
-                        put(LEGEND_PX + from_left / stride, from_top / stride, class_colour(label));
-                    }
+                    tile.cell_log_odds(cell, &mut log_odds);
+                    let label =
+                        (1..classes).fold(0, |best, c| if log_odds[c] > log_odds[best] { c } else { best });
+                    let colour = if label == 0 { OBSERVED_BACKGROUND } else { class_colour(label) };
+                    let (x, y) = ((MARGIN + from_left / stride) as i64, (MARGIN + from_top / stride) as i64);
+                    canvas.set(x, y, colour);
                 }
             }
         }
-        // The trajectory.
-        let to_px = |x: f64, y: f64| {
-            (
-                LEGEND_PX as f64 + (x - bounds.x_min_m) / (res * stride as f64),
-                (bounds.y_max_m - y) / (res * stride as f64),
-            )
-        };
-        let points: Vec<(f64, f64)> =
-            self.trajectory.iter().map(|p| p.translation_m()).map(|t| to_px(t[0], t[1])).collect();
-        for pair in points.windows(2) {
-            let ((x0, y0), (x1, y1)) = (pair[0], pair[1]);
-            let steps = (x1 - x0).abs().max((y1 - y0).abs()).ceil().max(1.0) as usize;
-            for s in 0..=steps {
-                let t = s as f64 / steps as f64;
-                put((x0 + t * (x1 - x0)) as usize, (y0 + t * (y1 - y0)) as usize, [255, 255, 255]);
-            }
-        }
-        if let Some(&(x, y)) = points.last() {
-            for dy in 0..5 {
-                for dx in 0..5 {
-                    put(
-                        (x as usize + dx).saturating_sub(2),
-                        (y as usize + dy).saturating_sub(2),
-                        [255, 255, 255],
-                    );
-                }
-            }
-        }
-        // The legend strip.
-        for class in 0..classes {
-            let top = 4 + class * (SWATCH_PX + 4);
-            for y in top..top + SWATCH_PX {
-                for x in 5..5 + SWATCH_PX {
-                    put(x, y, class_colour(class as u8));
-                }
-            }
-        }
-        let legend = self
-            .config
-            .class_names
+        // The trajectory and the last pose.
+        let pixels: Vec<(i64, i64)> = self
+            .trajectory
             .iter()
-            .enumerate()
-            .map(|(i, name)| {
-                let [r, g, b] = class_colour(i as u8);
-                format!("{i} {name} #{r:02x}{g:02x}{b:02x}")
-            })
-            .collect::<Vec<_>>()
-            .join("; ");
+            .map(|p| p.translation_m())
+            .map(|t| render_info.pixel_of(t[0], t[1], res))
+            .collect();
+        for pair in pixels.windows(2) {
+            canvas.draw_line(pair[0].0, pair[0].1, pair[1].0, pair[1].1, palette::FOREGROUND);
+        }
+        if let Some(&(x, y)) = pixels.last() {
+            canvas.fill_rect(x - 2, y - 2, 5, 5, palette::FOREGROUND);
+        }
+        // The panel.
+        let panel_x = (MARGIN + map_w + MARGIN) as i64;
+        legend(&mut canvas, &entries, panel_x, MARGIN as i64);
+        canvas.draw_text(panel_x, (MARGIN + legend_h + MARGIN) as i64, &info, palette::FOREGROUND, 1);
+        Ok((canvas, render_info))
+    }
 
-        let file = std::fs::File::create(path).map_err(|e| Error::io(path, e))?;
-        let png_err = |e: png::EncodingError| Error::format(path, format!("png encoding: {e}"));
-        let mut encoder = png::Encoder::new(std::io::BufWriter::new(file), width as u32, height as u32);
-        encoder.set_color(png::ColorType::Rgb);
-        encoder.set_depth(png::BitDepth::Eight);
-        encoder.add_text_chunk("legend".into(), format!("{legend}; unobserved #000000")).map_err(png_err)?;
-        encoder
-            .add_text_chunk("scale".into(), format!("{} m per pixel, north up", res * stride as f64))
-            .map_err(png_err)?;
-        let mut writer = encoder.write_header().map_err(png_err)?;
-        writer.write_image_data(&rgb).map_err(png_err)?;
-        writer.finish().map_err(png_err)?;
-        Ok(RenderInfo { width_px: width as u32, height_px: height as u32, cells_per_px: stride as u32 })
+    /// Draws the whole map ([`GlobalMap::render`]) and writes it as a PNG to `path`.
+    pub fn render_png(&self, path: &Path) -> Result<RenderInfo> {
+        let (canvas, info) = self.render()?;
+        canvas.save_png(path)?;
+        Ok(info)
     }
 }
 
@@ -167,54 +152,59 @@ mod tests {
     use super::*;
 
     #[test]
-    fn png_shows_the_classes_the_trajectory_and_a_legend() {
+    fn picture_shows_the_labels_the_trajectory_and_a_legend() {
         let tmp = tempfile::tempdir().unwrap();
         let path = tmp.path().join("map.png");
         let mut map = GlobalMap::new(GlobalMapConfig::map_setting()).unwrap();
         integrate_frames(&mut map, 0..6);
         let info = map.render_png(&path).unwrap();
+        let canvas = Canvas::load_png(&path).unwrap();
+        assert_eq!((canvas.width(), canvas.height()), (info.width_px as usize, info.height_px as usize));
+        let res = map.config().resolution_m;
 
-        let decoder = png::Decoder::new(std::io::BufReader::new(std::fs::File::open(&path).unwrap()));
-        let mut reader = decoder.read_info().unwrap();
-        let legend = reader
-            .info()
-            .uncompressed_latin1_text
-            .iter()
-            .find(|t| t.keyword == "legend")
-            .map(|t| t.text.clone())
-            .unwrap();
-        for name in &map.config().class_names {
-            assert!(legend.contains(name.as_str()), "{legend}");
-        }
-        let mut rgb = vec![0; reader.output_buffer_size().unwrap()];
-        let frame = reader.next_frame(&mut rgb).unwrap();
-        assert_eq!((frame.width, frame.height), (info.width_px, info.height_px));
-        let width = frame.width as usize;
-        let px = |x: usize, y: usize| -> [u8; 3] {
-            let i = (y * width + x) * 3;
-            [rgb[i], rgb[i + 1], rgb[i + 2]]
-        };
-        // The last pose is drawn in white; the legend swatches carry the class colours.
-        let bounds = map.bounds().unwrap();
+        // The last pose is marked in white.
         let t = map.trajectory().last().unwrap().translation_m();
-        let res = map.config().resolution_m * info.cells_per_px as f64;
-        let (x, y) =
-            (LEGEND_PX + ((t[0] - bounds.x_min_m) / res) as usize, ((bounds.y_max_m - t[1]) / res) as usize);
-        assert_eq!(px(x, y), [255, 255, 255]);
-        for class in 0..4u8 {
-            assert_eq!(
-                px(5 + SWATCH_PX / 2, 4 + class as usize * (SWATCH_PX + 4) + SWATCH_PX / 2),
-                class_colour(class)
-            );
+        let (x, y) = info.pixel_of(t[0], t[1], res);
+        assert_eq!(canvas.get(x, y), Some(palette::FOREGROUND));
+        // Each cell's pixel has its label's colour; unobserved cells the background.
+        let raster = map.rasterize(&map.bounds().unwrap()).unwrap();
+        assert_eq!(info.cells_per_px, 1);
+        let (mut unobserved, mut observed) = (0, 0);
+        for row in (0..raster.rows).step_by(7) {
+            for col in (0..raster.cols).step_by(7) {
+                let (wx, wy) =
+                    (raster.x_min_m + (col as f64 + 0.5) * res, raster.y_min_m + (row as f64 + 0.5) * res);
+                let colour = canvas.get(info.pixel_of(wx, wy, res).0, info.pixel_of(wx, wy, res).1).unwrap();
+                if colour == palette::FOREGROUND {
+                    continue; // under the trajectory
+                }
+                let expected = match raster.labels[row * raster.cols + col] {
+                    super::super::UNOBSERVED_LABEL => {
+                        unobserved += 1;
+                        palette::BACKGROUND
+                    }
+                    0 => {
+                        observed += 1;
+                        OBSERVED_BACKGROUND
+                    }
+                    l => {
+                        observed += 1;
+                        class_colour(l as usize)
+                    }
+                };
+                assert_eq!(colour, expected, "world ({wx}, {wy})");
+            }
         }
-        // Observed cells are coloured by their label; the map has both observed and unobserved cells.
-        let map_pixels: Vec<[u8; 3]> = (0..frame.height as usize)
-            .flat_map(|y| (LEGEND_PX..width).map(move |x| (x, y)))
-            .map(|(x, y)| px(x, y))
+        assert!(unobserved > 100 && observed > 100, "{unobserved} unobserved, {observed} observed");
+        // The legend panel right of the map.
+        let legend_colours: Vec<[u8; 3]> = (0..canvas.height() as i64)
+            .flat_map(|y| (0..canvas.width() as i64).map(move |x| (x, y)))
+            .filter_map(|(x, y)| canvas.get(x, y))
             .collect();
-        let coloured = map_pixels.iter().filter(|p| (0..4).any(|c| **p == class_colour(c))).count();
-        let black = map_pixels.iter().filter(|p| **p == [0, 0, 0]).count();
-        assert!(coloured > 10_000 && black > 1_000, "{coloured} coloured, {black} black");
+        for c in 1..4 {
+            assert!(legend_colours.contains(&class_colour(c)));
+        }
         assert!(map.render_png(&tmp.path().join("missing/dir/map.png")).is_err());
+        assert!(GlobalMap::new(GlobalMapConfig::map_setting()).unwrap().render().is_err());
     }
 }

@@ -58,6 +58,12 @@ impl<'a> LocalMapView<'a> {
     }
 }
 
+impl<'a> From<&'a crate::local_map::LocalMap> for LocalMapView<'a> {
+    fn from(map: &'a crate::local_map::LocalMap) -> Self {
+        LocalMapView { grid: map.grid(), classes: map.classes(), probabilities: map.probabilities() }
+    }
+}
+
 /// The footprint of a local map in one row of a tile: cells `start .. start + len`.
 #[derive(Clone, Copy, Debug)]
 pub(crate) struct RowSpan {
@@ -267,6 +273,20 @@ mod tests {
         for (x, y) in [(-30.05, 0.0), (30.05, 0.0), (0.0, -15.05), (0.0, 15.05)] {
             assert_eq!(map.cell_at(x + tx, y + ty).unwrap().observations, 0, "({x}, {y})");
         }
+    }
+
+    #[test]
+    fn an_engine_local_map_is_a_view() {
+        let grid = GridSpec::MAP_SETTING;
+        let names: Vec<String> = GlobalMapConfig::map_setting().class_names;
+        let logits = local_map_from(&grid, 4, |c, x, _| if (c == 2) == (x > 0.0) { 1.0 } else { 0.0 });
+        let local = crate::local_map::LocalMap::from_logits(grid, names, &logits).unwrap();
+        let mut map = f32_map();
+        map.integrate((&local).into(), &Pose::from_xy_yaw(22.5, -6.0, 0.0)).unwrap();
+        let cell = map.cell_at(22.5 + 10.0 + 0.075, -6.0 + 0.075).unwrap();
+        let expected = local.probability_at(10.075, 0.075, 2).unwrap();
+        assert!((cell.probabilities[2] - expected).abs() < 1e-5, "{} vs {expected}", cell.probabilities[2]);
+        assert_eq!(cell.label(), Some(2));
     }
 
     #[test]
