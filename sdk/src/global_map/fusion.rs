@@ -72,6 +72,9 @@ pub fn sigmoid(l: f32) -> f32 {
 pub(crate) struct Update {
     /// `logit(prior)` per class.
     pub(crate) prior_log_odds: Vec<f32>,
+    /// `prior_log_odds` repeated for a tile row, `[tile_cells, classes]`, so the update of a
+    /// span is one elementwise pass.
+    pub(crate) prior_row: Vec<f32>,
     pub(crate) min: f32,
     pub(crate) max: f32,
 }
@@ -96,12 +99,12 @@ impl Update {
         scratch: &mut [f32],
     ) {
         let values = len * classes;
-        let (Some(measured), Some(prior)) = (measured.get_mut(..values), self.prior_log_odds.get(..classes))
-        else {
+        let (Some(measured), Some(prior)) = (measured.get_mut(..values), self.prior_row.get(..values)) else {
             return;
         };
-        for m in measured.iter_mut() {
-            *m = logit_with(*m, fma);
+        // The measurement's evidence, logit(p) - logit(prior).
+        for (m, &p) in measured.iter_mut().zip(prior) {
+            *m = logit_with(*m, fma) - p;
         }
         if let Some(counts) = tile.counts.get_mut(start..start + len) {
             for c in counts {
@@ -110,12 +113,10 @@ impl Update {
         }
         let (min, max) = (self.min, self.max);
         let update = |l: &mut [f32]| {
-            for (lc, mc) in l.chunks_exact_mut(classes).zip(measured.chunks_exact(classes)) {
-                for ((l, &m), &p) in lc.iter_mut().zip(mc).zip(prior) {
-                    let v = *l + (m - p);
-                    let v = if v < min { min } else { v };
-                    *l = if v > max { max } else { v };
-                }
+            for (l, &m) in l.iter_mut().zip(measured.iter()) {
+                let v = *l + m;
+                let v = if v < min { min } else { v };
+                *l = if v > max { max } else { v };
             }
         };
         let range = start * classes..start * classes + values;

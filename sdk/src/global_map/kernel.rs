@@ -13,13 +13,36 @@ use super::warp::{RowSpan, TilePlan, WarpPlan};
 /// Transposes `[classes, cells]` probabilities into `[cells, classes]` (into `out`), so a
 /// cell's classes are adjacent for the sampler.
 pub(crate) fn interleave_classes(probabilities: &[f32], classes: usize, out: &mut Vec<f32>) {
-    match classes {
-        1 => interleave_impl(probabilities, 1, out),
-        2 => interleave_impl(probabilities, 2, out),
-        3 => interleave_impl(probabilities, 3, out),
-        4 => interleave_impl(probabilities, 4, out),
-        c => interleave_impl(probabilities, c, out),
+    #[cfg(target_arch = "x86_64")]
+    if std::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU supports AVX2, checked just above.
+        unsafe { interleave_avx2(probabilities, classes, out) };
+        return;
     }
+    interleave_portable(probabilities, classes, out)
+}
+
+/// Dispatches on the class count so that 1 to 4 classes get constant-folded loops.
+macro_rules! interleave_by_classes {
+    ($probabilities:expr, $classes:expr, $out:expr) => {
+        match $classes {
+            1 => interleave_impl($probabilities, 1, $out),
+            2 => interleave_impl($probabilities, 2, $out),
+            3 => interleave_impl($probabilities, 3, $out),
+            4 => interleave_impl($probabilities, 4, $out),
+            c => interleave_impl($probabilities, c, $out),
+        }
+    };
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn interleave_avx2(probabilities: &[f32], classes: usize, out: &mut Vec<f32>) {
+    interleave_by_classes!(probabilities, classes, out)
+}
+
+fn interleave_portable(probabilities: &[f32], classes: usize, out: &mut Vec<f32>) {
+    interleave_by_classes!(probabilities, classes, out)
 }
 
 #[inline(always)]
@@ -189,8 +212,12 @@ fn sample_span(
     true
 }
 
-/// [`sample_span`] for a constant class count: each cell's classes are computed as one array,
-/// which the compiler turns into SIMD lanes.
+/// Cells whose sample positions [`sample_span_const`] computes together.
+const LANES: usize = 8;
+
+/// [`sample_span`] for a constant class count. Per group of [`LANES`] cells, the sample
+/// positions and weights are computed as arrays (SIMD over cells), then each cell's classes as
+/// one array (SIMD over classes).
 #[inline(always)]
 fn sample_span_const<const C: usize>(
     plan: &WarpPlan,
@@ -201,32 +228,40 @@ fn sample_span_const<const C: usize>(
     let (rows, cols) = (plan.local_rows, plan.local_cols);
     let (x_max, y_max) = (cols as i32 - 2, rows as i32 - 2);
     let row_stride = cols * C;
-    let start = span.start as i32;
-    for (k, dst) in out.chunks_exact_mut(C).take(span.len as usize).enumerate() {
+    let (fx0, fy0, dfx, dfy) = (span.fx_at_col0, span.fy_at_col0, plan.dfx_per_col, plan.dfy_per_col);
+    let len = span.len as usize;
+    for (g, group) in out.chunks_mut(LANES * C).take(len.div_ceil(LANES)).enumerate() {
+        let first = span.start as i32 + (g * LANES) as i32;
         // The planner's expression, so every sample lies in the footprint.
-        let col = (start + k as i32) as f32;
-        let fx = span.fx_at_col0 + col * plan.dfx_per_col;
-        let fy = span.fy_at_col0 + col * plan.dfy_per_col;
+        let col: [f32; LANES] = std::array::from_fn(|j| (first + j as i32) as f32);
+        let fx: [f32; LANES] = std::array::from_fn(|j| fx0 + col[j] * dfx);
+        let fy: [f32; LANES] = std::array::from_fn(|j| fy0 + col[j] * dfy);
         // Cell pair (x0, x0 + 1) with x0 in [0, cols - 2]; the weight, clamped to [0, 1],
         // holds the border value beyond the outer cell centres.
-        let x0 = (fx as i32).clamp(0, x_max);
-        let y0 = (fy as i32).clamp(0, y_max);
-        let wx = clamp01(fx - x0 as f32);
-        let wy = clamp01(fy - y0 as f32);
-        let i = (y0 as usize * cols + x0 as usize) * C;
-        // One check for the 2 x 2 cells: rows y0 and y0 + 1, columns x0 and x0 + 1.
-        let Some(window) = interleaved.get(i..i + row_stride + 2 * C) else { return false };
-        let cell = |at: usize| -> Option<[f32; C]> { window.get(at..at + C)?.try_into().ok() };
-        let (Some(a), Some(b), Some(c), Some(e)) = (cell(0), cell(C), cell(row_stride), cell(row_stride + C))
-        else {
-            return false;
-        };
-        let v: [f32; C] = std::array::from_fn(|j| {
-            let top = a[j] + wx * (b[j] - a[j]);
-            let bottom = c[j] + wx * (e[j] - c[j]);
-            top + wy * (bottom - top)
-        });
-        dst.copy_from_slice(&v);
+        let x0: [i32; LANES] = std::array::from_fn(|j| (fx[j] as i32).clamp(0, x_max));
+        let y0: [i32; LANES] = std::array::from_fn(|j| (fy[j] as i32).clamp(0, y_max));
+        let wx: [f32; LANES] = std::array::from_fn(|j| clamp01(fx[j] - x0[j] as f32));
+        let wy: [f32; LANES] = std::array::from_fn(|j| clamp01(fy[j] - y0[j] as f32));
+        let index: [u32; LANES] =
+            std::array::from_fn(|j| (y0[j] as u32 * cols as u32 + x0[j] as u32) * C as u32);
+        for (j, dst) in group.chunks_exact_mut(C).enumerate() {
+            let i = index[j] as usize;
+            // One check for the 2 x 2 cells: rows y0 and y0 + 1, columns x0 and x0 + 1.
+            let Some(window) = interleaved.get(i..i + row_stride + 2 * C) else { return false };
+            let cell = |at: usize| -> Option<[f32; C]> { window.get(at..at + C)?.try_into().ok() };
+            let (Some(a), Some(b), Some(c), Some(e)) =
+                (cell(0), cell(C), cell(row_stride), cell(row_stride + C))
+            else {
+                return false;
+            };
+            let (wx, wy) = (wx[j], wy[j]);
+            let v: [f32; C] = std::array::from_fn(|k| {
+                let top = a[k] + wx * (b[k] - a[k]);
+                let bottom = c[k] + wx * (e[k] - c[k]);
+                top + wy * (bottom - top)
+            });
+            dst.copy_from_slice(&v);
+        }
     }
     true
 }
@@ -239,5 +274,74 @@ fn clamp01(d: f32) -> f32 {
         1.0
     } else {
         d
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::config::Storage;
+    use super::super::test_support::drive_frame;
+    use super::super::tile::{LogOdds, TileShape};
+    use super::*;
+    use crate::grid::GridSpec;
+
+    fn log_odds(tile: &Tile) -> Vec<f32> {
+        match &tile.log_odds {
+            LogOdds::F32(v) => v.clone(),
+            LogOdds::F16(v) => v.iter().map(|h| h.to_f32()).collect(),
+        }
+    }
+
+    /// Every specialisation (CPU features, constant or any class count) and the interleaving
+    /// agree with each other.
+    #[test]
+    fn all_specialisations_agree() {
+        let grid = GridSpec::MAP_SETTING;
+        let (p, pose) = drive_frame(3);
+        let mut interleaved = Vec::new();
+        interleave_classes(&p, 4, &mut interleaved);
+        let cells = grid.cells();
+        for cell in [0, 1, 7, 8, cells / 3, cells - 1] {
+            for c in 0..4 {
+                assert_eq!(interleaved[cell * 4 + c], p[c * cells + cell]);
+            }
+        }
+        let mut portable = Vec::new();
+        interleave_portable(&p, 4, &mut portable);
+        assert_eq!(portable, interleaved);
+
+        let plan = WarpPlan::new(&grid, &pose.to_bev(), 0.15, 64).unwrap();
+        let prior = vec![(0.25f32 / 0.75).ln(); 4];
+        let update =
+            Update { prior_row: prior.repeat(64), prior_log_odds: prior.clone(), min: -2.0, max: 3.5 };
+        for storage in [Storage::F32, Storage::F16] {
+            let shape = TileShape { tile_cells: 64, classes: 4, storage };
+            let mut compared = 0;
+            for tile_plan in &plan.tiles {
+                let mut runs = Vec::new();
+                let mut tile = Tile::new(&shape, &prior);
+                fuse_tile(&plan, tile_plan, &interleaved, &update, &mut tile, 64);
+                runs.push(tile);
+                let mut tile = Tile::new(&shape, &prior);
+                fuse_tile_portable(&plan, tile_plan, &interleaved, &update, &mut tile, 64);
+                runs.push(tile);
+                let mut tile = Tile::new(&shape, &prior);
+                fuse_tile_body::<0>(4, false, &plan, tile_plan, &interleaved, &update, &mut tile, 64);
+                runs.push(tile);
+                let reference = log_odds(&runs[1]);
+                for run in &runs {
+                    assert_eq!(run.counts, runs[1].counts);
+                    let worst =
+                        log_odds(run).iter().zip(&reference).map(|(a, b)| (a - b).abs()).fold(0.0, f32::max);
+                    // FMA rounding; f16 may round the other way.
+                    assert!(
+                        worst < if storage == Storage::F16 { 2e-3 } else { 1e-5 },
+                        "{storage:?}: {worst}"
+                    );
+                }
+                compared += runs[1].counts.iter().filter(|&&c| c > 0).count();
+            }
+            assert_eq!(compared, plan.cells());
+        }
     }
 }

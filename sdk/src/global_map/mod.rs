@@ -95,6 +95,7 @@ impl GlobalMap {
         Ok(GlobalMap {
             update: Update {
                 prior_log_odds: prior_log_odds.clone(),
+                prior_row: prior_log_odds.repeat(config.tile_cells),
                 min: config.log_odds_min,
                 max: config.log_odds_max,
             },
