@@ -125,7 +125,11 @@ impl GlobalMap {
             .map(|t| render_info.pixel_of(t[0], t[1], res))
             .collect();
         for pair in pixels.windows(2) {
-            canvas.draw_line(pair[0].0, pair[0].1, pair[1].0, pair[1].1, palette::FOREGROUND);
+            // Two pixels wide, so it shows on large maps.
+            for (dx, dy) in [(0, 0), (1, 0), (0, 1)] {
+                let ((x0, y0), (x1, y1)) = (pair[0], pair[1]);
+                canvas.draw_line(x0 + dx, y0 + dy, x1 + dx, y1 + dy, palette::FOREGROUND);
+            }
         }
         if let Some(&(x, y)) = pixels.last() {
             canvas.fill_rect(x - 2, y - 2, 5, 5, palette::FOREGROUND);
