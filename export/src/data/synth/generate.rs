@@ -1,0 +1,634 @@
+//! The generator's driver: builds the towns, drives each scene, casts the sensors and writes the
+//! dataset in the nuScenes layout.
+//!
+//! Output: `<out>/<version>/*.json` (tables), `<out>/samples/<CHANNEL>/` (keyframe files),
+//! `<out>/sweeps/LIDAR_TOP/` (the 20 Hz sweeps between keyframes), `<out>/maps/expansion/
+//! <location>.json` (HD maps), `<out>/maps/<token>.png` (basic map rasters) and
+//! `<out>/splits.json` (train / val scene names: every fifth scene is validation).
+
+use std::collections::BTreeSet;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use indicatif::{ProgressBar, ProgressStyle};
+use parry3d::math::Vector;
+
+use super::actors::{park_vehicles, ActorKind, ActorShape, ParkedVehicle};
+use super::camera::{encode_jpeg, nuscenes_cameras, render, CameraSpec, Lighting};
+use super::config::{GenerateConfig, GenerateReport, LOCATIONS};
+use super::ego::{self, Timeline};
+use super::geom2::V2;
+use super::layout::Layout;
+use super::lidar::{simulate_sweep, to_pcd_bin, LidarSpec, Sweep};
+use super::map_expansion::build_map;
+use super::map_png::semantic_prior;
+use super::mesh::{MeshBuilder, TaggedMesh};
+use super::preview::{write_preview, BoxInEgo};
+use super::raycast::SceneView;
+use super::rng::{hash2, Stream, SynthRng};
+use super::road_graph::{Dir, Town, TownParams};
+use super::route::{build_route, lane_point, LaneRef};
+use super::scenery::Scenery;
+use super::traffic::{simulate, ActorState, Driver, Walker};
+use super::writer::{
+    pose_fields, write_json, CalibratedSensorRec, EgoPoseRec, InstanceRec, LogRec, MapRec, NamedRec, SampleAnnotationRec, SampleDataRec,
+    SampleRec, SceneRec, SensorRec, Tables, VisibilityRec,
+};
+use lidar2map::pose::Pose;
+use lidar2map::{Error, Result};
+
+/// Objects farther than this from the ego are left out of the per-sweep actor mesh, metres.
+const ACTOR_MESH_RADIUS_M: f64 = 95.0;
+/// Objects within this distance of the ego are annotated, metres.
+const ANNOTATION_RADIUS_M: f64 = 60.0;
+/// 2026-05-01 00:00:00 UTC in microseconds: the first scene's start.
+const BASE_TIME_US: i64 = 1_777_593_600_000_000;
+
+/// A built town.
+struct TownData {
+    town: Town,
+    statics: TaggedMesh,
+    parked: Vec<ParkedVehicle>,
+    map_index: usize,
+}
+
+/// Where an object's pose comes from.
+#[derive(Clone, Copy, Debug)]
+enum Source {
+    Parked(usize),
+    Driver(usize),
+    Walker(usize),
+}
+
+struct SceneObject {
+    source: Source,
+    shape: ActorShape,
+    instance: Option<usize>,
+    last_annotation: Option<usize>,
+}
+
+/// Token tables shared by every scene.
+struct Vocab {
+    lidar_sensor: String,
+    camera_sensors: Vec<String>,
+    category: Vec<(ActorKind, String)>,
+    vehicle_moving: String,
+    vehicle_stopped: String,
+    vehicle_parked: String,
+    pedestrian_moving: String,
+    pedestrian_standing: String,
+}
+
+fn mkdir(p: &Path) -> Result<()> {
+    std::fs::create_dir_all(p).map_err(|e| Error::io(p, e))
+}
+
+fn write_file(p: &Path, bytes: &[u8]) -> Result<()> {
+    std::fs::write(p, bytes).map_err(|e| Error::io(p, e))
+}
+
+fn yaw_quaternion(yaw: f64) -> [f64; 4] {
+    let r = |v: f64| (v * 1e9).round() / 1e9;
+    [r((yaw * 0.5).cos()), 0.0, 0.0, r((yaw * 0.5).sin())]
+}
+
+fn vocab(tables: &mut Tables, rng: &mut SynthRng, cams: &[CameraSpec]) -> Vocab {
+    let lidar_sensor = rng.token();
+    tables.sensor.push(SensorRec { token: lidar_sensor.clone(), channel: "LIDAR_TOP".into(), modality: "lidar".into() });
+    let camera_sensors = cams
+        .iter()
+        .map(|c| {
+            let t = rng.token();
+            tables.sensor.push(SensorRec { token: t.clone(), channel: c.channel.into(), modality: "camera".into() });
+            t
+        })
+        .collect();
+    let category = ActorKind::ALL
+        .iter()
+        .map(|k| {
+            let t = rng.token();
+            tables.category.push(NamedRec { token: t.clone(), name: k.category().into(), description: k.description().into() });
+            (*k, t)
+        })
+        .collect();
+    let mut attr = |name: &str, description: &str| {
+        let t = rng.token();
+        tables.attribute.push(NamedRec { token: t.clone(), name: name.into(), description: description.into() });
+        t
+    };
+    let vehicle_moving = attr("vehicle.moving", "Vehicle is moving.");
+    let vehicle_stopped = attr("vehicle.stopped", "Vehicle, with a driver/rider in/on it, is currently stationary but has an intent to move.");
+    let vehicle_parked = attr("vehicle.parked", "Vehicle is stationary (usually for longer duration) with no immediate intent to move.");
+    let pedestrian_moving = attr("pedestrian.moving", "The human is moving.");
+    let pedestrian_standing = attr("pedestrian.standing", "The human is standing.");
+    for (token, level, description) in [
+        ("1", "v0-40", "visibility of whole object is between 0 and 40%"),
+        ("2", "v40-60", "visibility of whole object is between 40 and 60%"),
+        ("3", "v60-80", "visibility of whole object is between 60 and 80%"),
+        ("4", "v80-100", "visibility of whole object is between 80 and 100%"),
+    ] {
+        tables.visibility.push(VisibilityRec { description: description.into(), token: token.into(), level: level.into() });
+    }
+    Vocab {
+        lidar_sensor,
+        camera_sensors,
+        category,
+        vehicle_moving,
+        vehicle_stopped,
+        vehicle_parked,
+        pedestrian_moving,
+        pedestrian_standing,
+    }
+}
+
+fn build_town(cfg: &GenerateConfig, t: usize, tables: &mut Tables, rng: &mut SynthRng) -> Result<TownData> {
+    let (location, drive) = LOCATIONS[t];
+    let mut trng = SynthRng::new(cfg.seed, Stream::Town(t as u64));
+    let params = TownParams { grid: cfg.town_grid, ..TownParams::default() };
+    let town = Town::generate(&mut trng, location, drive, params);
+    let layout = Layout::of(&town);
+    let scenery = Scenery::generate(&town, &mut trng);
+    let parked = park_vehicles(&town, &mut trng);
+    let statics = super::world::build_static_world(&layout, &scenery)?;
+    let mut mrng = SynthRng::new(cfg.seed, Stream::MapTokens(t as u64));
+    let map = build_map(&town, &layout, &mut mrng);
+    let maps = cfg.out_dir.join("maps");
+    write_json(&maps.join("expansion").join(format!("{location}.json")), &map)?;
+    let token = rng.token();
+    let filename = format!("maps/{token}.png");
+    semantic_prior(&layout, town.canvas_m).write_png(&cfg.out_dir.join(&filename))?;
+    tables.map.push(MapRec { token, log_tokens: Vec::new(), category: "semantic_prior".into(), filename });
+    Ok(TownData { town, statics, parked, map_index: tables.map.len() - 1 })
+}
+
+/// Generates the dataset described by `cfg`.
+pub fn generate(cfg: &GenerateConfig) -> Result<GenerateReport> {
+    cfg.validate()?;
+    let started = Instant::now();
+    let root = &cfg.out_dir;
+    let cams = nuscenes_cameras(cfg.cameras, cfg.image_size.0, cfg.image_size.1);
+    for d in [root.join(&cfg.version), root.join("maps/expansion"), root.join("samples/LIDAR_TOP"), root.join("sweeps/LIDAR_TOP")] {
+        mkdir(&d)?;
+    }
+    for c in &cams {
+        mkdir(&root.join("samples").join(c.channel))?;
+    }
+    let mut tables = Tables::default();
+    let mut drng = SynthRng::new(cfg.seed, Stream::DatasetTokens);
+    let vocab = vocab(&mut tables, &mut drng, &cams);
+    let n_towns = cfg.towns.min(cfg.scenes);
+    let towns: Vec<TownData> = (0..n_towns).map(|t| build_town(cfg, t, &mut tables, &mut drng)).collect::<Result<_>>()?;
+    let timeline = Timeline::for_duration(cfg.scene_duration_s);
+    let bar = if cfg.progress { ProgressBar::new((cfg.scenes * timeline.sweeps()) as u64) } else { ProgressBar::hidden() };
+    if let Ok(style) = ProgressStyle::with_template("{msg} [{bar:32}] {pos}/{len} sweeps, {per_sec}, eta {eta}") {
+        bar.set_style(style.progress_chars("=> "));
+    }
+    let mut report = GenerateReport::default();
+    let mut names = Vec::new();
+    for i in 0..cfg.scenes {
+        let td = &towns[i % n_towns];
+        let name = format!("scene-{:04}", i + 1);
+        bar.set_message(format!("{name} ({})", td.town.location));
+        scene(cfg, i, &name, td, &cams, &vocab, &timeline, &mut tables, &mut report, &bar)?;
+        names.push(name);
+    }
+    bar.finish_and_clear();
+    for log in &tables.log {
+        if let Some(td) = towns.iter().find(|t| t.town.location == log.location) {
+            tables.map[td.map_index].log_tokens.push(log.token.clone());
+        }
+    }
+    tables.write(&root.join(&cfg.version))?;
+    let val: Vec<&String> = names.iter().enumerate().filter(|(i, _)| is_val(*i, names.len())).map(|(_, n)| n).collect();
+    let train: Vec<&String> = names.iter().enumerate().filter(|(i, _)| !is_val(*i, names.len())).map(|(_, n)| n).collect();
+    write_json(&root.join("splits.json"), &serde_json::json!({ "train": train, "val": val }))?;
+    report.scenes = cfg.scenes;
+    report.total_s = started.elapsed().as_secs_f64();
+    Ok(report)
+}
+
+/// Every fifth scene is validation (with at least one when there are two or more scenes).
+pub fn is_val(index: usize, scenes: usize) -> bool {
+    if scenes < 2 {
+        return false;
+    }
+    index % 5 == 4 || (scenes < 5 && index == scenes - 1)
+}
+
+#[allow(clippy::too_many_arguments)]
+fn scene(
+    cfg: &GenerateConfig,
+    index: usize,
+    name: &str,
+    td: &TownData,
+    cams: &[CameraSpec],
+    vocab: &Vocab,
+    timeline: &Timeline,
+    tables: &mut Tables,
+    report: &mut GenerateReport,
+    bar: &ProgressBar,
+) -> Result<()> {
+    let town = &td.town;
+    let mut rng = SynthRng::new(cfg.seed, Stream::Scene(index as u64));
+    let mut tok = SynthRng::new(cfg.seed, Stream::SceneTokens(index as u64));
+    let duration = timeline.sweeps() as f64 / ego::SWEEP_HZ;
+    // The ego's route, then the traffic around it.
+    let long: Vec<usize> = (0..town.edges.len()).filter(|&e| town.edges[e].length_m() > 60.0).collect();
+    let e0 = long.get(rng.int(0, long.len().saturating_sub(1))).copied().unwrap_or(0);
+    let d0 = if rng.chance(0.5) { Dir::Forward } else { Dir::Backward };
+    let lane0 = rng.int(0, town.edges[e0].drivable_lanes(d0) - 1);
+    let u0 = rng.uniform(5.0, (town.edges[e0].length_m() - 40.0).max(6.0));
+    let ego_speed = rng.uniform(7.0, 12.0);
+    let ego_path = build_route(town, &mut rng, LaneRef { edge: e0, dir: d0, lane: lane0 }, u0, ego_speed * duration + 80.0, ego_speed);
+    let mut near: BTreeSet<usize> = ego_path.edges.iter().copied().collect();
+    for &e in &ego_path.edges {
+        let ed = &town.edges[e];
+        for n in [ed.from.0, ed.to.0] {
+            near.extend(town.intersections[n].arms.iter().flatten().map(|a| a.edge));
+        }
+    }
+    let near: Vec<usize> = near.into_iter().collect();
+    let route_edges: Vec<usize> = ego_path.edges.clone();
+    let mut drivers = vec![Driver { path: ego_path, s_m: 0.0, v_mps: ego_speed * 0.8, shape: ego::ego_shape() }];
+    let mut tries = 0;
+    while drivers.len() < 1 + cfg.traffic && tries < 40 * cfg.traffic.max(1) {
+        tries += 1;
+        let e = near[rng.int(0, near.len() - 1)];
+        let dir = if rng.chance(0.5) { Dir::Forward } else { Dir::Backward };
+        let edge = &town.edges[e];
+        let lane = rng.int(0, edge.drivable_lanes(dir) - 1);
+        if edge.length_m() < 20.0 {
+            continue;
+        }
+        let u = rng.uniform(3.0, edge.length_m() - 8.0);
+        let p = lane_point(town, e, dir, edge.lane_offset_m(dir, lane, town.drive), u);
+        if drivers.iter().any(|d| d.path.point_at(d.s_m).dist(p) < 14.0) {
+            continue;
+        }
+        let shape = ActorShape::random_vehicle(&mut rng);
+        let speed = rng.uniform(7.0, 13.0);
+        let path = build_route(town, &mut rng, LaneRef { edge: e, dir, lane }, u, speed * duration + 80.0, speed);
+        drivers.push(Driver { path, s_m: 0.0, v_mps: speed * 0.7, shape });
+    }
+    let walkers: Vec<Walker> = (0..cfg.pedestrians)
+        .map(|_| {
+            let e = if rng.chance(0.7) { route_edges[rng.int(0, route_edges.len() - 1)] } else { near[rng.int(0, near.len() - 1)] };
+            Walker::random(town, e, &mut rng)
+        })
+        .collect();
+    let sun_el = rng.uniform(25.0, 65.0).to_radians();
+    let sun_az = rng.uniform(0.0, std::f64::consts::TAU);
+    let light = Lighting {
+        sun: [(sun_el.cos() * sun_az.cos()) as f32, (sun_el.cos() * sun_az.sin()) as f32, sun_el.sin() as f32],
+        ambient: rng.uniform(0.35, 0.5) as f32,
+    };
+    let states = simulate(&mut drivers, timeline.sweeps(), 1.0 / ego::SWEEP_HZ);
+    let mut objects: Vec<SceneObject> = Vec::new();
+    for (i, p) in td.parked.iter().enumerate() {
+        objects.push(SceneObject { source: Source::Parked(i), shape: p.shape, instance: None, last_annotation: None });
+    }
+    for (i, d) in drivers.iter().enumerate().skip(1) {
+        objects.push(SceneObject { source: Source::Driver(i), shape: d.shape, instance: None, last_annotation: None });
+    }
+    for (i, w) in walkers.iter().enumerate() {
+        objects.push(SceneObject { source: Source::Walker(i), shape: w.shape, instance: None, last_annotation: None });
+    }
+    let pose_of = |o: &SceneObject, k: usize| -> (ActorState, f64) {
+        match o.source {
+            Source::Parked(i) => (ActorState { pos: td.parked[i].pos, yaw_rad: td.parked[i].yaw_rad, speed_mps: 0.0 }, 0.0),
+            Source::Driver(i) => (states[k][i], 0.0),
+            Source::Walker(i) => walkers[i].state(town, k as f64 / ego::SWEEP_HZ),
+        }
+    };
+    // Log, calibration, scene.
+    let start_us = BASE_TIME_US + index as i64 * 600_000_000;
+    let secs = (start_us / 1_000_000) % 86_400;
+    let logfile = format!("n900-2026-05-01-{:02}-{:02}-{:02}+0000", secs / 3600, secs / 60 % 60, secs % 60);
+    let log_token = tok.token();
+    tables.log.push(LogRec {
+        token: log_token.clone(),
+        logfile: logfile.clone(),
+        vehicle: "n900".into(),
+        date_captured: "2026-05-01".into(),
+        location: town.location.clone(),
+    });
+    let lidar_mount = ego::ego_from_lidar();
+    let (t, r) = pose_fields(&lidar_mount);
+    let lidar_calib = tok.token();
+    tables.calibrated_sensor.push(CalibratedSensorRec {
+        token: lidar_calib.clone(),
+        sensor_token: vocab.lidar_sensor.clone(),
+        translation: t,
+        rotation: r,
+        camera_intrinsic: Vec::new(),
+    });
+    let cam_calib: Vec<String> = cams
+        .iter()
+        .zip(&vocab.camera_sensors)
+        .map(|(c, sensor)| {
+            let (t, r) = pose_fields(&c.ego_from_camera);
+            let token = tok.token();
+            tables.calibrated_sensor.push(CalibratedSensorRec {
+                token: token.clone(),
+                sensor_token: sensor.clone(),
+                translation: t,
+                rotation: r,
+                camera_intrinsic: c.intrinsic().to_vec(),
+            });
+            token
+        })
+        .collect();
+    let scene_token = tok.token();
+    let sample_tokens: Vec<String> = (0..timeline.keyframes).map(|_| tok.token()).collect();
+    let mut last_lidar: Option<usize> = None;
+    let mut last_cam: Vec<Option<usize>> = vec![None; cams.len()];
+    let preview_keyframe = 4.min(timeline.keyframes - 1);
+    for k in 0..timeline.sweeps() {
+        let ts = start_us + (timeline.time_s(k) * 1e6).round() as i64;
+        let ego_state = states[k][0];
+        let world_from_ego = ego::world_from_ego(&ego_state);
+        let world_from_lidar = world_from_ego.then(&lidar_mount);
+        let mut mb = MeshBuilder::new();
+        let mut obj_states = Vec::with_capacity(objects.len());
+        for (oi, o) in objects.iter().enumerate() {
+            let (st, z) = pose_of(o, k);
+            if st.pos.dist(ego_state.pos) < ACTOR_MESH_RADIUS_M {
+                o.shape.mesh(&mut mb, st.pos, z, st.yaw_rad, oi as u32);
+            }
+            obj_states.push((st, z));
+        }
+        let movers = mb.build()?;
+        let view = SceneView { statics: &td.statics, ground: Some(super::world::ground_plane()), movers: movers.as_ref() };
+        let lidar_key = hash2(cfg.seed, ((index as u64) << 24) | k as u64);
+        let t_lidar = Instant::now();
+        let sweep = simulate_sweep(&LidarSpec::nuscenes_top(), &view, &world_from_lidar, lidar_key);
+        report.lidar_s += t_lidar.elapsed().as_secs_f64();
+        report.lidar_rays += sweep.rays as u64;
+        let keyframe = timeline.keyframe_of(k);
+        let folder = if keyframe.is_some() { "samples" } else { "sweeps" };
+        let filename = format!("{folder}/LIDAR_TOP/{logfile}__LIDAR_TOP__{ts}.pcd.bin");
+        write_file(&cfg.out_dir.join(&filename), &to_pcd_bin(&sweep.points))?;
+        let sample_token = sample_tokens[timeline.sample_of(k)].clone();
+        let sd = push_sample_data(
+            tables,
+            &mut tok,
+            &mut last_lidar,
+            SampleDataRec {
+                token: String::new(),
+                sample_token: sample_token.clone(),
+                ego_pose_token: String::new(),
+                calibrated_sensor_token: lidar_calib.clone(),
+                timestamp: ts,
+                fileformat: "pcd".into(),
+                is_key_frame: keyframe.is_some(),
+                height: 0,
+                width: 0,
+                filename,
+                prev: String::new(),
+                next: String::new(),
+            },
+            &world_from_ego,
+        );
+        let _ = sd;
+        report.sweeps += 1;
+        if let Some(j) = keyframe {
+            tables.sample.push(SampleRec {
+                token: sample_token.clone(),
+                timestamp: ts,
+                prev: if j > 0 { sample_tokens[j - 1].clone() } else { String::new() },
+                next: sample_tokens.get(j + 1).cloned().unwrap_or_default(),
+                scene_token: scene_token.clone(),
+            });
+            report.keyframes += 1;
+            let mut first_image: Option<Vec<u8>> = None;
+            for (ci, cam) in cams.iter().enumerate() {
+                let world_from_cam = world_from_ego.then(&cam.ego_from_camera);
+                let t_cam = Instant::now();
+                let key = hash2(cfg.seed ^ 0xCA3E_0000, ((index as u64) << 32) | ((k as u64) << 3) | ci as u64);
+                let rgb = render(cam, &view, &world_from_cam, &light, key);
+                report.camera_s += t_cam.elapsed().as_secs_f64();
+                report.camera_rays += cam.pixels() as u64;
+                let jpg = encode_jpeg(&rgb, cam.width, cam.height, cfg.jpeg_quality)?;
+                let filename = format!("samples/{ch}/{logfile}__{ch}__{ts}.jpg", ch = cam.channel);
+                write_file(&cfg.out_dir.join(&filename), &jpg)?;
+                push_sample_data(
+                    tables,
+                    &mut tok,
+                    &mut last_cam[ci],
+                    SampleDataRec {
+                        token: String::new(),
+                        sample_token: sample_token.clone(),
+                        ego_pose_token: String::new(),
+                        calibrated_sensor_token: cam_calib[ci].clone(),
+                        timestamp: ts,
+                        fileformat: "jpg".into(),
+                        is_key_frame: true,
+                        height: cam.height,
+                        width: cam.width,
+                        filename,
+                        prev: String::new(),
+                        next: String::new(),
+                    },
+                    &world_from_ego,
+                );
+                report.images += 1;
+                if ci == 0 {
+                    first_image = Some(rgb);
+                }
+            }
+            let boxes = annotate(&mut objects, &obj_states, &sweep, &view, &world_from_lidar, &ego_state, &sample_token, vocab, tables, &mut tok);
+            report.annotations += boxes.len();
+            if index == 0 && j == preview_keyframe {
+                if let Some(path) = &cfg.preview {
+                    preview(path, name, town, &sweep, &lidar_mount, &world_from_ego, &boxes, cams.first(), first_image.as_deref())?;
+                }
+            }
+        }
+        bar.inc(1);
+    }
+    tables.scene.push(SceneRec {
+        token: scene_token,
+        log_token,
+        nbr_samples: timeline.keyframes,
+        first_sample_token: sample_tokens[0].clone(),
+        last_sample_token: sample_tokens[timeline.keyframes - 1].clone(),
+        name: name.to_string(),
+        description: format!(
+            "synthetic {} town ({} traffic), seed {}, {} moving vehicles, {} pedestrians",
+            town.location,
+            if town.drive == super::road_graph::DriveSide::Right { "right-hand" } else { "left-hand" },
+            cfg.seed,
+            drivers.len() - 1,
+            walkers.len()
+        ),
+    });
+    Ok(())
+}
+
+/// Appends a sample_data record (with its ego pose, sharing its token) linked after `last`.
+fn push_sample_data(tables: &mut Tables, tok: &mut SynthRng, last: &mut Option<usize>, mut rec: SampleDataRec, world_from_ego: &Pose) -> usize {
+    rec.token = tok.token();
+    rec.ego_pose_token = rec.token.clone();
+    let (translation, rotation) = pose_fields(world_from_ego);
+    tables.ego_pose.push(EgoPoseRec { token: rec.token.clone(), timestamp: rec.timestamp, rotation, translation });
+    if let Some(i) = *last {
+        rec.prev = tables.sample_data[i].token.clone();
+        tables.sample_data[i].next = rec.token.clone();
+    }
+    tables.sample_data.push(rec);
+    *last = Some(tables.sample_data.len() - 1);
+    tables.sample_data.len() - 1
+}
+
+/// The share of sample points on an object's box that the LiDAR can see.
+fn visible_fraction(view: &SceneView<'_>, origin: Vector, object: u32, st: &ActorState, z: f64, shape: &ActorShape) -> f64 {
+    let f = V2::from_angle(st.yaw_rad);
+    let l = f.left();
+    let (hl, hw) = (shape.length_m * 0.45, shape.width_m * 0.45);
+    let mut targets = vec![(st.pos, 0.5)];
+    for (a, b) in [(1.0, 1.0), (1.0, -1.0), (-1.0, 1.0), (-1.0, -1.0)] {
+        targets.push((st.pos + f * (a * hl) + l * (b * hw), 0.5));
+    }
+    for (a, b) in [(1.0, 0.0), (-1.0, 0.0), (0.0, 1.0), (0.0, -1.0)] {
+        targets.push((st.pos + f * (a * hl) + l * (b * hw), 0.75));
+    }
+    let seen = targets
+        .iter()
+        .filter(|(p, hfrac)| {
+            let q = Vector::new(p.x as f32, p.y as f32, (z + shape.height_m * hfrac) as f32);
+            let d = q - origin;
+            let dist = d.length();
+            if dist < 1e-3 {
+                return true;
+            }
+            match view.cast(origin, d / dist, dist + 0.5) {
+                None => true,
+                Some(h) => h.object == object || h.range_m >= dist - 0.3,
+            }
+        })
+        .count();
+    seen as f64 / targets.len() as f64
+}
+
+/// Writes the annotations of one keyframe; returns the boxes in the ego frame (for the preview).
+#[allow(clippy::too_many_arguments)]
+fn annotate(
+    objects: &mut [SceneObject],
+    obj_states: &[(ActorState, f64)],
+    sweep: &Sweep,
+    view: &SceneView<'_>,
+    world_from_lidar: &Pose,
+    ego_state: &ActorState,
+    sample_token: &str,
+    vocab: &Vocab,
+    tables: &mut Tables,
+    tok: &mut SynthRng,
+) -> Vec<BoxInEgo> {
+    let mut counts = vec![0usize; objects.len()];
+    for &o in &sweep.objects {
+        if let Some(c) = counts.get_mut(o as usize) {
+            *c += 1;
+        }
+    }
+    let t = world_from_lidar.translation_m();
+    let origin = Vector::new(t[0] as f32, t[1] as f32, t[2] as f32);
+    let ego_bev = ego::world_from_ego(ego_state).to_bev();
+    let mut boxes = Vec::new();
+    for (oi, o) in objects.iter_mut().enumerate() {
+        let (st, z) = obj_states[oi];
+        if st.pos.dist(ego_state.pos) > ANNOTATION_RADIUS_M {
+            continue;
+        }
+        let vis = visible_fraction(view, origin, oi as u32, &st, z, &o.shape);
+        let visibility = match vis {
+            v if v < 0.4 => "1",
+            v if v < 0.6 => "2",
+            v if v < 0.8 => "3",
+            _ => "4",
+        };
+        let attribute = match (o.shape.kind.is_vehicle(), o.source, st.speed_mps > 0.3) {
+            (true, _, true) => &vocab.vehicle_moving,
+            (true, Source::Parked(_), false) => &vocab.vehicle_parked,
+            (true, _, false) => &vocab.vehicle_stopped,
+            (false, _, true) => &vocab.pedestrian_moving,
+            (false, _, false) => &vocab.pedestrian_standing,
+        };
+        let token = tok.token();
+        let instance = match o.instance {
+            Some(i) => i,
+            None => {
+                let category_token = vocab.category.iter().find(|(k, _)| *k == o.shape.kind).map(|(_, t)| t.clone()).unwrap_or_default();
+                tables.instance.push(InstanceRec {
+                    token: tok.token(),
+                    category_token,
+                    nbr_annotations: 0,
+                    first_annotation_token: token.clone(),
+                    last_annotation_token: String::new(),
+                });
+                o.instance = Some(tables.instance.len() - 1);
+                tables.instance.len() - 1
+            }
+        };
+        let mut rec = SampleAnnotationRec {
+            token: token.clone(),
+            sample_token: sample_token.to_string(),
+            instance_token: tables.instance[instance].token.clone(),
+            visibility_token: visibility.into(),
+            attribute_tokens: vec![attribute.clone()],
+            translation: [st.pos.x, st.pos.y, z + o.shape.height_m * 0.5].map(|v| (v * 1e6).round() / 1e6),
+            size: [o.shape.width_m, o.shape.length_m, o.shape.height_m].map(|v| (v * 1e4).round() / 1e4),
+            rotation: yaw_quaternion(st.yaw_rad),
+            prev: String::new(),
+            next: String::new(),
+            num_lidar_pts: counts[oi],
+            num_radar_pts: 0,
+        };
+        if let Some(prev) = o.last_annotation {
+            rec.prev = tables.sample_annotation[prev].token.clone();
+            tables.sample_annotation[prev].next = token.clone();
+        }
+        tables.sample_annotation.push(rec);
+        o.last_annotation = Some(tables.sample_annotation.len() - 1);
+        let inst = &mut tables.instance[instance];
+        inst.nbr_annotations += 1;
+        inst.last_annotation_token = token;
+        let (x, y) = ego_bev.world_to_ego(st.pos.x, st.pos.y);
+        boxes.push(BoxInEgo {
+            center: V2::new(x, y),
+            yaw_rad: st.yaw_rad - ego_bev.yaw_rad,
+            length_m: o.shape.length_m,
+            width_m: o.shape.width_m,
+        });
+    }
+    boxes
+}
+
+#[allow(clippy::too_many_arguments)]
+fn preview(
+    path: &PathBuf,
+    name: &str,
+    town: &Town,
+    sweep: &Sweep,
+    ego_from_lidar: &Pose,
+    world_from_ego: &Pose,
+    boxes: &[BoxInEgo],
+    cam: Option<&CameraSpec>,
+    image: Option<&[u8]>,
+) -> Result<()> {
+    let pts: Vec<[f32; 4]> = sweep
+        .points
+        .iter()
+        .map(|p| {
+            let q = ego_from_lidar.transform_point([p[0] as f64, p[1] as f64, p[2] as f64]);
+            [q[0] as f32, q[1] as f32, q[2] as f32, p[3]]
+        })
+        .collect();
+    let t = world_from_ego.translation_m();
+    let title = format!("{name} KEYFRAME 5, {}, EGO AT ({:.0}, {:.0}), {} POINTS", town.location, t[0], t[1], pts.len());
+    let blank = vec![0u8; 704 * 256 * 3];
+    let (cname, rgb, w, h) = match (cam, image) {
+        (Some(c), Some(img)) => (c.channel, img, c.width as usize, c.height as usize),
+        _ => ("NO CAMERA", blank.as_slice(), 704, 256),
+    };
+    write_preview(path, &title, &pts, boxes, (cname, rgb, w, h))
+}
