@@ -85,7 +85,8 @@ pub fn run(args: Args) -> Result<()> {
         "camera_s_per_keyframe": report.camera_s_per_keyframe(),
         "total_s": report.total_s,
     });
-    let text = serde_json::to_string_pretty(&summary).map_err(|e| Error::Internal(format!("summary: {e}")))?;
+    let text =
+        serde_json::to_string_pretty(&summary).map_err(|e| Error::Internal(format!("summary: {e}")))?;
     println!("{text}");
     Ok(())
 }

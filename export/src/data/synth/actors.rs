@@ -98,7 +98,9 @@ impl ActorShape {
             ActorKind::Car => (rng.uniform(4.1, 4.95), rng.uniform(1.75, 1.95), rng.uniform(1.42, 1.7)),
             ActorKind::Truck => (rng.uniform(6.5, 9.5), rng.uniform(2.3, 2.55), rng.uniform(2.8, 3.6)),
             ActorKind::Bus => (rng.uniform(10.5, 12.5), rng.uniform(2.5, 2.6), rng.uniform(3.1, 3.4)),
-            ActorKind::Pedestrian => (rng.uniform(0.55, 0.8), rng.uniform(0.55, 0.75), rng.uniform(1.55, 1.92)),
+            ActorKind::Pedestrian => {
+                (rng.uniform(0.55, 0.8), rng.uniform(0.55, 0.75), rng.uniform(1.55, 1.92))
+            }
         };
         let (rgb, rgb2) = if kind == ActorKind::Pedestrian {
             (pick(rng, &CLOTHES), pick(rng, &CLOTHES))
@@ -125,16 +127,46 @@ impl ActorShape {
             ActorKind::Car => {
                 let body_top = 0.6 * h;
                 mb.cuboid(pos, yaw_rad, l, w, z + 0.22, body_top - 0.22, paint, paint, object);
-                mb.cuboid(pos - fwd * (0.08 * l), yaw_rad, 0.52 * l, w - 0.12, z + body_top, h - body_top, glass, paint, object);
+                mb.cuboid(
+                    pos - fwd * (0.08 * l),
+                    yaw_rad,
+                    0.52 * l,
+                    w - 0.12,
+                    z + body_top,
+                    h - body_top,
+                    glass,
+                    paint,
+                    object,
+                );
             }
             ActorKind::Truck => {
                 let cab = 2.2;
                 let cab_pos = pos + fwd * (l * 0.5 - cab * 0.5);
                 mb.cuboid(cab_pos, yaw_rad, cab, w, z + 0.4, 0.5 * h, paint, paint, object);
-                mb.cuboid(cab_pos, yaw_rad, cab - 0.3, w - 0.1, z + 0.4 + 0.5 * h, 0.3 * h - 0.4, glass, paint, object);
+                mb.cuboid(
+                    cab_pos,
+                    yaw_rad,
+                    cab - 0.3,
+                    w - 0.1,
+                    z + 0.4 + 0.5 * h,
+                    0.3 * h - 0.4,
+                    glass,
+                    paint,
+                    object,
+                );
                 let box_len = l - cab - 0.2;
                 let cargo = Surface::coloured(Material::CarPaint, [210, 210, 205]);
-                mb.cuboid(pos - fwd * (l * 0.5 - box_len * 0.5), yaw_rad, box_len, w, z + 0.9, h - 0.9, cargo, cargo, object);
+                mb.cuboid(
+                    pos - fwd * (l * 0.5 - box_len * 0.5),
+                    yaw_rad,
+                    box_len,
+                    w,
+                    z + 0.9,
+                    h - 0.9,
+                    cargo,
+                    cargo,
+                    object,
+                );
             }
             ActorKind::Bus => {
                 mb.cuboid(pos, yaw_rad, l, w, z + 0.35, 1.55, paint, paint, object);
@@ -177,7 +209,8 @@ pub fn park_vehicles(town: &Town, rng: &mut SynthRng) -> Vec<ParkedVehicle> {
             let lat = e.lane_offset_m(dir, lane, town.drive) + sign * 0.35;
             let mut s = 16.0;
             while s < e.length_m() - 16.0 {
-                let shape = ActorShape::random(if rng.chance(0.93) { ActorKind::Car } else { ActorKind::Truck }, rng);
+                let shape =
+                    ActorShape::random(if rng.chance(0.93) { ActorKind::Car } else { ActorKind::Truck }, rng);
                 let sc = s + shape.length_m * 0.5;
                 if sc + shape.length_m * 0.5 > e.length_m() - 16.0 {
                     break;

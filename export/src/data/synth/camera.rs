@@ -64,7 +64,8 @@ pub fn nuscenes_cameras(count: usize, width: u32, height: u32) -> Vec<CameraSpec
             // Columns: the camera's x (right), y (down), z (forward) axes in the ego frame.
             let m = Matrix3::new(s, 0.0, c, -c, 0.0, s, 0.0, -1.0, 0.0);
             let q = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(m));
-            let ego_from_camera = Pose(nalgebra::Isometry3::from_parts(nalgebra::Translation3::new(t[0], t[1], t[2]), q));
+            let ego_from_camera =
+                Pose(nalgebra::Isometry3::from_parts(nalgebra::Translation3::new(t[0], t[1], t[2]), q));
             CameraSpec {
                 channel,
                 ego_from_camera,
@@ -108,7 +109,13 @@ fn sky(dir: Vector) -> [f32; 3] {
 }
 
 /// Renders the camera at `world_from_camera` into packed RGB bytes (row-major, top row first).
-pub fn render(spec: &CameraSpec, scene: &SceneView<'_>, world_from_camera: &Pose, light: &Lighting, noise_key: u64) -> Vec<u8> {
+pub fn render(
+    spec: &CameraSpec,
+    scene: &SceneView<'_>,
+    world_from_camera: &Pose,
+    light: &Lighting,
+    noise_key: u64,
+) -> Vec<u8> {
     let frame = Frame32::new(world_from_camera);
     let origin = frame.origin();
     let (w, h) = (spec.width as usize, spec.height as usize);
@@ -127,12 +134,12 @@ pub fn render(spec: &CameraSpec, scene: &SceneView<'_>, world_from_camera: &Pose
                     let mut shade = light.ambient + (1.0 - light.ambient) * lambert;
                     let p = origin + dir * hit.range_m;
                     // A little texture: 10 cm grain on the ground, coarser on everything else.
-                    let grain = if hit.surface.material == Material::Asphalt { 10.0 } else { 4.0 };
-                    let cell = ((p.x * grain).floor() as i64 as u64)
-                        .wrapping_mul(0x9E37_79B9)
+                    let (grain, depth) =
+                        if hit.surface.material == Material::Asphalt { (10.0, 0.16) } else { (4.0, 0.06) };
+                    let cell = ((p.x * grain).floor() as i64 as u64).wrapping_mul(0x9E37_79B9)
                         ^ ((p.y * grain).floor() as i64 as u64).wrapping_mul(0x85EB_CA6B)
                         ^ ((p.z * grain).floor() as i64 as u64).wrapping_mul(0xC2B2_AE35);
-                    shade *= 0.92 + 0.16 * unit_f32(hash2(noise_key, cell));
+                    shade *= 1.0 - depth * 0.5 + depth * unit_f32(hash2(noise_key, cell));
                     let haze = 1.0 - (-hit.range_m / 450.0).exp();
                     let s = sky(dir);
                     [0, 1, 2].map(|i| {
@@ -180,8 +187,20 @@ mod tests {
         assert!((zb.x + 1.0).abs() < 1e-9);
 
         let mut mb = MeshBuilder::new();
-        mb.strip(&[V2::new(-100.0, 100.0), V2::new(100.0, 100.0)], &[V2::new(-100.0, -100.0), V2::new(100.0, -100.0)], 0.0, 0.0, Surface::of(Material::Asphalt));
-        mb.strip(&[V2::new(4.0, 0.5), V2::new(40.0, 0.5)], &[V2::new(4.0, -0.5), V2::new(40.0, -0.5)], 0.005, 0.005, Surface::of(Material::PaintWhite));
+        mb.strip(
+            &[V2::new(-100.0, 100.0), V2::new(100.0, 100.0)],
+            &[V2::new(-100.0, -100.0), V2::new(100.0, -100.0)],
+            0.0,
+            0.0,
+            Surface::of(Material::Asphalt),
+        );
+        mb.strip(
+            &[V2::new(4.0, 0.5), V2::new(40.0, 0.5)],
+            &[V2::new(4.0, -0.5), V2::new(40.0, -0.5)],
+            0.005,
+            0.005,
+            Surface::of(Material::PaintWhite),
+        );
         let world = mb.build().unwrap().unwrap();
         let scene = SceneView { statics: &world, ground: None, movers: None };
         let light = Lighting { sun: [0.3, 0.2, 0.93], ambient: 0.4 };

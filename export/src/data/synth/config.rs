@@ -85,7 +85,10 @@ impl GenerateConfig {
             return Err(bad(format!("towns: expected 1..=4, found {}", self.towns)));
         }
         if !(self.scene_duration_s.is_finite() && (0.5..=600.0).contains(&self.scene_duration_s)) {
-            return Err(bad(format!("scene duration: expected 0.5..=600 s, found {}", self.scene_duration_s)));
+            return Err(bad(format!(
+                "scene duration: expected 0.5..=600 s, found {}",
+                self.scene_duration_s
+            )));
         }
         let (w, h) = self.image_size;
         if !(16..=4096).contains(&w) || !(16..=4096).contains(&h) {
@@ -98,7 +101,10 @@ impl GenerateConfig {
             return Err(bad(format!("JPEG quality: expected 1..=100, found {}", self.jpeg_quality)));
         }
         let v = &self.version;
-        if v.is_empty() || !v.chars().all(|c| c.is_ascii_alphanumeric() || matches!(c, '.' | '-' | '_')) || v.starts_with('.') {
+        if v.is_empty()
+            || !v.chars().all(|c| c.is_ascii_alphanumeric() || matches!(c, '.' | '-' | '_'))
+            || v.starts_with('.')
+        {
             return Err(bad(format!("version: expected a folder name like v1.0-synth, found {v:?}")));
         }
         Ok(())

@@ -7,7 +7,7 @@
 //! `<out>/splits.json` (train / val scene names: every fifth scene is validation).
 
 use std::collections::BTreeSet;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::time::Instant;
 
 use indicatif::{ProgressBar, ProgressStyle};
@@ -31,8 +31,8 @@ use super::route::{build_route, lane_point, LaneRef};
 use super::scenery::Scenery;
 use super::traffic::{simulate, ActorState, Driver, Walker};
 use super::writer::{
-    pose_fields, write_json, CalibratedSensorRec, EgoPoseRec, InstanceRec, LogRec, MapRec, NamedRec, SampleAnnotationRec, SampleDataRec,
-    SampleRec, SceneRec, SensorRec, Tables, VisibilityRec,
+    pose_fields, write_json, CalibratedSensorRec, EgoPoseRec, InstanceRec, LogRec, MapRec, NamedRec,
+    SampleAnnotationRec, SampleDataRec, SampleRec, SceneRec, SensorRec, Tables, VisibilityRec,
 };
 use lidar2map::pose::Pose;
 use lidar2map::{Error, Result};
@@ -94,12 +94,20 @@ fn yaw_quaternion(yaw: f64) -> [f64; 4] {
 
 fn vocab(tables: &mut Tables, rng: &mut SynthRng, cams: &[CameraSpec]) -> Vocab {
     let lidar_sensor = rng.token();
-    tables.sensor.push(SensorRec { token: lidar_sensor.clone(), channel: "LIDAR_TOP".into(), modality: "lidar".into() });
+    tables.sensor.push(SensorRec {
+        token: lidar_sensor.clone(),
+        channel: "LIDAR_TOP".into(),
+        modality: "lidar".into(),
+    });
     let camera_sensors = cams
         .iter()
         .map(|c| {
             let t = rng.token();
-            tables.sensor.push(SensorRec { token: t.clone(), channel: c.channel.into(), modality: "camera".into() });
+            tables.sensor.push(SensorRec {
+                token: t.clone(),
+                channel: c.channel.into(),
+                modality: "camera".into(),
+            });
             t
         })
         .collect();
@@ -107,18 +115,32 @@ fn vocab(tables: &mut Tables, rng: &mut SynthRng, cams: &[CameraSpec]) -> Vocab 
         .iter()
         .map(|k| {
             let t = rng.token();
-            tables.category.push(NamedRec { token: t.clone(), name: k.category().into(), description: k.description().into() });
+            tables.category.push(NamedRec {
+                token: t.clone(),
+                name: k.category().into(),
+                description: k.description().into(),
+            });
             (*k, t)
         })
         .collect();
     let mut attr = |name: &str, description: &str| {
         let t = rng.token();
-        tables.attribute.push(NamedRec { token: t.clone(), name: name.into(), description: description.into() });
+        tables.attribute.push(NamedRec {
+            token: t.clone(),
+            name: name.into(),
+            description: description.into(),
+        });
         t
     };
     let vehicle_moving = attr("vehicle.moving", "Vehicle is moving.");
-    let vehicle_stopped = attr("vehicle.stopped", "Vehicle, with a driver/rider in/on it, is currently stationary but has an intent to move.");
-    let vehicle_parked = attr("vehicle.parked", "Vehicle is stationary (usually for longer duration) with no immediate intent to move.");
+    let vehicle_stopped = attr(
+        "vehicle.stopped",
+        "Vehicle, with a driver/rider in/on it, is currently stationary but has an intent to move.",
+    );
+    let vehicle_parked = attr(
+        "vehicle.parked",
+        "Vehicle is stationary (usually for longer duration) with no immediate intent to move.",
+    );
     let pedestrian_moving = attr("pedestrian.moving", "The human is moving.");
     let pedestrian_standing = attr("pedestrian.standing", "The human is standing.");
     for (token, level, description) in [
@@ -127,7 +149,11 @@ fn vocab(tables: &mut Tables, rng: &mut SynthRng, cams: &[CameraSpec]) -> Vocab 
         ("3", "v60-80", "visibility of whole object is between 60 and 80%"),
         ("4", "v80-100", "visibility of whole object is between 80 and 100%"),
     ] {
-        tables.visibility.push(VisibilityRec { description: description.into(), token: token.into(), level: level.into() });
+        tables.visibility.push(VisibilityRec {
+            description: description.into(),
+            token: token.into(),
+            level: level.into(),
+        });
     }
     Vocab {
         lidar_sensor,
@@ -167,7 +193,12 @@ pub fn generate(cfg: &GenerateConfig) -> Result<GenerateReport> {
     let started = Instant::now();
     let root = &cfg.out_dir;
     let cams = nuscenes_cameras(cfg.cameras, cfg.image_size.0, cfg.image_size.1);
-    for d in [root.join(&cfg.version), root.join("maps/expansion"), root.join("samples/LIDAR_TOP"), root.join("sweeps/LIDAR_TOP")] {
+    for d in [
+        root.join(&cfg.version),
+        root.join("maps/expansion"),
+        root.join("samples/LIDAR_TOP"),
+        root.join("sweeps/LIDAR_TOP"),
+    ] {
         mkdir(&d)?;
     }
     for c in &cams {
@@ -177,10 +208,17 @@ pub fn generate(cfg: &GenerateConfig) -> Result<GenerateReport> {
     let mut drng = SynthRng::new(cfg.seed, Stream::DatasetTokens);
     let vocab = vocab(&mut tables, &mut drng, &cams);
     let n_towns = cfg.towns.min(cfg.scenes);
-    let towns: Vec<TownData> = (0..n_towns).map(|t| build_town(cfg, t, &mut tables, &mut drng)).collect::<Result<_>>()?;
+    let towns: Vec<TownData> =
+        (0..n_towns).map(|t| build_town(cfg, t, &mut tables, &mut drng)).collect::<Result<_>>()?;
     let timeline = Timeline::for_duration(cfg.scene_duration_s);
-    let bar = if cfg.progress { ProgressBar::new((cfg.scenes * timeline.sweeps()) as u64) } else { ProgressBar::hidden() };
-    if let Ok(style) = ProgressStyle::with_template("{msg} [{bar:32}] {pos}/{len} sweeps, {per_sec}, eta {eta}") {
+    let bar = if cfg.progress {
+        ProgressBar::new((cfg.scenes * timeline.sweeps()) as u64)
+    } else {
+        ProgressBar::hidden()
+    };
+    if let Ok(style) =
+        ProgressStyle::with_template("{msg} [{bar:32}] {pos}/{len} sweeps, {per_sec}, eta {eta}")
+    {
         bar.set_style(style.progress_chars("=> "));
     }
     let mut report = GenerateReport::default();
@@ -199,8 +237,10 @@ pub fn generate(cfg: &GenerateConfig) -> Result<GenerateReport> {
         }
     }
     tables.write(&root.join(&cfg.version))?;
-    let val: Vec<&String> = names.iter().enumerate().filter(|(i, _)| is_val(*i, names.len())).map(|(_, n)| n).collect();
-    let train: Vec<&String> = names.iter().enumerate().filter(|(i, _)| !is_val(*i, names.len())).map(|(_, n)| n).collect();
+    let val: Vec<&String> =
+        names.iter().enumerate().filter(|(i, _)| is_val(*i, names.len())).map(|(_, n)| n).collect();
+    let train: Vec<&String> =
+        names.iter().enumerate().filter(|(i, _)| !is_val(*i, names.len())).map(|(_, n)| n).collect();
     write_json(&root.join("splits.json"), &serde_json::json!({ "train": train, "val": val }))?;
     report.scenes = cfg.scenes;
     report.total_s = started.elapsed().as_secs_f64();
@@ -239,7 +279,14 @@ fn scene(
     let lane0 = rng.int(0, town.edges[e0].drivable_lanes(d0) - 1);
     let u0 = rng.uniform(5.0, (town.edges[e0].length_m() - 40.0).max(6.0));
     let ego_speed = rng.uniform(7.0, 12.0);
-    let ego_path = build_route(town, &mut rng, LaneRef { edge: e0, dir: d0, lane: lane0 }, u0, ego_speed * duration + 80.0, ego_speed);
+    let ego_path = build_route(
+        town,
+        &mut rng,
+        LaneRef { edge: e0, dir: d0, lane: lane0 },
+        u0,
+        ego_speed * duration + 80.0,
+        ego_speed,
+    );
     let mut near: BTreeSet<usize> = ego_path.edges.iter().copied().collect();
     for &e in &ego_path.edges {
         let ed = &town.edges[e];
@@ -249,7 +296,8 @@ fn scene(
     }
     let near: Vec<usize> = near.into_iter().collect();
     let route_edges: Vec<usize> = ego_path.edges.clone();
-    let mut drivers = vec![Driver { path: ego_path, s_m: 0.0, v_mps: ego_speed * 0.8, shape: ego::ego_shape() }];
+    let mut drivers =
+        vec![Driver { path: ego_path, s_m: 0.0, v_mps: ego_speed * 0.8, shape: ego::ego_shape() }];
     let mut tries = 0;
     while drivers.len() < 1 + cfg.traffic && tries < 40 * cfg.traffic.max(1) {
         tries += 1;
@@ -267,35 +315,61 @@ fn scene(
         }
         let shape = ActorShape::random_vehicle(&mut rng);
         let speed = rng.uniform(7.0, 13.0);
-        let path = build_route(town, &mut rng, LaneRef { edge: e, dir, lane }, u, speed * duration + 80.0, speed);
+        let path =
+            build_route(town, &mut rng, LaneRef { edge: e, dir, lane }, u, speed * duration + 80.0, speed);
         drivers.push(Driver { path, s_m: 0.0, v_mps: speed * 0.7, shape });
     }
     let walkers: Vec<Walker> = (0..cfg.pedestrians)
         .map(|_| {
-            let e = if rng.chance(0.7) { route_edges[rng.int(0, route_edges.len() - 1)] } else { near[rng.int(0, near.len() - 1)] };
+            let e = if rng.chance(0.7) {
+                route_edges[rng.int(0, route_edges.len() - 1)]
+            } else {
+                near[rng.int(0, near.len() - 1)]
+            };
             Walker::random(town, e, &mut rng)
         })
         .collect();
     let sun_el = rng.uniform(25.0, 65.0).to_radians();
     let sun_az = rng.uniform(0.0, std::f64::consts::TAU);
     let light = Lighting {
-        sun: [(sun_el.cos() * sun_az.cos()) as f32, (sun_el.cos() * sun_az.sin()) as f32, sun_el.sin() as f32],
+        sun: [
+            (sun_el.cos() * sun_az.cos()) as f32,
+            (sun_el.cos() * sun_az.sin()) as f32,
+            sun_el.sin() as f32,
+        ],
         ambient: rng.uniform(0.35, 0.5) as f32,
     };
     let states = simulate(&mut drivers, timeline.sweeps(), 1.0 / ego::SWEEP_HZ);
     let mut objects: Vec<SceneObject> = Vec::new();
     for (i, p) in td.parked.iter().enumerate() {
-        objects.push(SceneObject { source: Source::Parked(i), shape: p.shape, instance: None, last_annotation: None });
+        objects.push(SceneObject {
+            source: Source::Parked(i),
+            shape: p.shape,
+            instance: None,
+            last_annotation: None,
+        });
     }
     for (i, d) in drivers.iter().enumerate().skip(1) {
-        objects.push(SceneObject { source: Source::Driver(i), shape: d.shape, instance: None, last_annotation: None });
+        objects.push(SceneObject {
+            source: Source::Driver(i),
+            shape: d.shape,
+            instance: None,
+            last_annotation: None,
+        });
     }
     for (i, w) in walkers.iter().enumerate() {
-        objects.push(SceneObject { source: Source::Walker(i), shape: w.shape, instance: None, last_annotation: None });
+        objects.push(SceneObject {
+            source: Source::Walker(i),
+            shape: w.shape,
+            instance: None,
+            last_annotation: None,
+        });
     }
     let pose_of = |o: &SceneObject, k: usize| -> (ActorState, f64) {
         match o.source {
-            Source::Parked(i) => (ActorState { pos: td.parked[i].pos, yaw_rad: td.parked[i].yaw_rad, speed_mps: 0.0 }, 0.0),
+            Source::Parked(i) => {
+                (ActorState { pos: td.parked[i].pos, yaw_rad: td.parked[i].yaw_rad, speed_mps: 0.0 }, 0.0)
+            }
             Source::Driver(i) => (states[k][i], 0.0),
             Source::Walker(i) => walkers[i].state(town, k as f64 / ego::SWEEP_HZ),
         }
@@ -358,7 +432,11 @@ fn scene(
             obj_states.push((st, z));
         }
         let movers = mb.build()?;
-        let view = SceneView { statics: &td.statics, ground: Some(super::world::ground_plane()), movers: movers.as_ref() };
+        let view = SceneView {
+            statics: &td.statics,
+            ground: Some(super::world::ground_plane()),
+            movers: movers.as_ref(),
+        };
         let lidar_key = hash2(cfg.seed, ((index as u64) << 24) | k as u64);
         let t_lidar = Instant::now();
         let sweep = simulate_sweep(&LidarSpec::nuscenes_top(), &view, &world_from_lidar, lidar_key);
@@ -404,7 +482,8 @@ fn scene(
             for (ci, cam) in cams.iter().enumerate() {
                 let world_from_cam = world_from_ego.then(&cam.ego_from_camera);
                 let t_cam = Instant::now();
-                let key = hash2(cfg.seed ^ 0xCA3E_0000, ((index as u64) << 32) | ((k as u64) << 3) | ci as u64);
+                let key =
+                    hash2(cfg.seed ^ 0xCA3E_0000, ((index as u64) << 32) | ((k as u64) << 3) | ci as u64);
                 let rgb = render(cam, &view, &world_from_cam, &light, key);
                 report.camera_s += t_cam.elapsed().as_secs_f64();
                 report.camera_rays += cam.pixels() as u64;
@@ -436,11 +515,32 @@ fn scene(
                     first_image = Some(rgb);
                 }
             }
-            let boxes = annotate(&mut objects, &obj_states, &sweep, &view, &world_from_lidar, &ego_state, &sample_token, vocab, tables, &mut tok);
+            let boxes = annotate(
+                &mut objects,
+                &obj_states,
+                &sweep,
+                &view,
+                &world_from_lidar,
+                &ego_state,
+                &sample_token,
+                vocab,
+                tables,
+                &mut tok,
+            );
             report.annotations += boxes.len();
             if index == 0 && j == preview_keyframe {
                 if let Some(path) = &cfg.preview {
-                    preview(path, name, town, &sweep, &lidar_mount, &world_from_ego, &boxes, cams.first(), first_image.as_deref())?;
+                    preview(
+                        path,
+                        name,
+                        town,
+                        &sweep,
+                        &lidar_mount,
+                        &world_from_ego,
+                        &boxes,
+                        cams.first(),
+                        first_image.as_deref(),
+                    )?;
                 }
             }
         }
@@ -466,11 +566,22 @@ fn scene(
 }
 
 /// Appends a sample_data record (with its ego pose, sharing its token) linked after `last`.
-fn push_sample_data(tables: &mut Tables, tok: &mut SynthRng, last: &mut Option<usize>, mut rec: SampleDataRec, world_from_ego: &Pose) -> usize {
+fn push_sample_data(
+    tables: &mut Tables,
+    tok: &mut SynthRng,
+    last: &mut Option<usize>,
+    mut rec: SampleDataRec,
+    world_from_ego: &Pose,
+) -> usize {
     rec.token = tok.token();
     rec.ego_pose_token = rec.token.clone();
     let (translation, rotation) = pose_fields(world_from_ego);
-    tables.ego_pose.push(EgoPoseRec { token: rec.token.clone(), timestamp: rec.timestamp, rotation, translation });
+    tables.ego_pose.push(EgoPoseRec {
+        token: rec.token.clone(),
+        timestamp: rec.timestamp,
+        rotation,
+        translation,
+    });
     if let Some(i) = *last {
         rec.prev = tables.sample_data[i].token.clone();
         tables.sample_data[i].next = rec.token.clone();
@@ -481,7 +592,14 @@ fn push_sample_data(tables: &mut Tables, tok: &mut SynthRng, last: &mut Option<u
 }
 
 /// The share of sample points on an object's box that the LiDAR can see.
-fn visible_fraction(view: &SceneView<'_>, origin: Vector, object: u32, st: &ActorState, z: f64, shape: &ActorShape) -> f64 {
+fn visible_fraction(
+    view: &SceneView<'_>,
+    origin: Vector,
+    object: u32,
+    st: &ActorState,
+    z: f64,
+    shape: &ActorShape,
+) -> f64 {
     let f = V2::from_angle(st.yaw_rad);
     let l = f.left();
     let (hl, hw) = (shape.length_m * 0.45, shape.width_m * 0.45);
@@ -557,7 +675,12 @@ fn annotate(
         let instance = match o.instance {
             Some(i) => i,
             None => {
-                let category_token = vocab.category.iter().find(|(k, _)| *k == o.shape.kind).map(|(_, t)| t.clone()).unwrap_or_default();
+                let category_token = vocab
+                    .category
+                    .iter()
+                    .find(|(k, _)| *k == o.shape.kind)
+                    .map(|(_, t)| t.clone())
+                    .unwrap_or_default();
                 tables.instance.push(InstanceRec {
                     token: tok.token(),
                     category_token,
@@ -605,7 +728,7 @@ fn annotate(
 
 #[allow(clippy::too_many_arguments)]
 fn preview(
-    path: &PathBuf,
+    path: &Path,
     name: &str,
     town: &Town,
     sweep: &Sweep,
@@ -624,7 +747,13 @@ fn preview(
         })
         .collect();
     let t = world_from_ego.translation_m();
-    let title = format!("{name} KEYFRAME 5, {}, EGO AT ({:.0}, {:.0}), {} POINTS", town.location, t[0], t[1], pts.len());
+    let title = format!(
+        "{name} KEYFRAME 5, {}, EGO AT ({:.0}, {:.0}), {} POINTS",
+        town.location,
+        t[0],
+        t[1],
+        pts.len()
+    );
     let blank = vec![0u8; 704 * 256 * 3];
     let (cname, rgb, w, h) = match (cam, image) {
         (Some(c), Some(img)) => (c.channel, img, c.width as usize, c.height as usize),

@@ -277,7 +277,8 @@ pub fn triangulate(ring: &[V2]) -> Vec<[usize; 3]> {
                 continue;
             }
             let tri = [a, b, c];
-            let blocked = idx.iter().any(|&j| j != ia && j != ib && j != ic && point_in_polygon(ring[j], &tri));
+            let blocked =
+                idx.iter().any(|&j| j != ia && j != ib && j != ic && point_in_polygon(ring[j], &tri));
             if !blocked {
                 out.push([ia, ib, ic]);
                 idx.remove(k);
@@ -333,7 +334,9 @@ mod tests {
         let corner = Polyline2::new(vec![V2::new(0.0, 0.0), V2::new(10.0, 0.0), V2::new(10.0, 10.0)]);
         assert!((corner.length() - 20.0).abs() < 1e-12);
         let (c, tc) = corner.sample(10.0);
-        assert!(c.dist(V2::new(10.0, 0.0)) < 1e-12 && (tc.angle() - std::f64::consts::FRAC_PI_4).abs() < 1e-12);
+        assert!(
+            c.dist(V2::new(10.0, 0.0)) < 1e-12 && (tc.angle() - std::f64::consts::FRAC_PI_4).abs() < 1e-12
+        );
         assert_eq!(Polyline2::stations(0.0, 3.0, 1.0), vec![0.0, 1.0, 2.0, 3.0]);
         assert!((line.resampled(0.5).length() - 20.0).abs() < 1e-9);
     }
@@ -347,12 +350,20 @@ mod tests {
         assert!(b[4].dist(V2::new(0.0, 1.0)) < 1e-12);
         let x = line_intersection(V2::new(0.0, 1.0), V2::new(1.0, 0.0), V2::new(3.0, 0.0), V2::new(0.0, 1.0));
         assert!(x.is_some_and(|x| x.dist(V2::new(3.0, 1.0)) < 1e-12));
-        assert!(line_intersection(V2::default(), V2::new(1.0, 0.0), V2::new(0.0, 1.0), V2::new(2.0, 0.0)).is_none());
+        assert!(line_intersection(V2::default(), V2::new(1.0, 0.0), V2::new(0.0, 1.0), V2::new(2.0, 0.0))
+            .is_none());
         let sq = [V2::new(0.0, 0.0), V2::new(2.0, 0.0), V2::new(2.0, 2.0), V2::new(0.0, 2.0)];
         assert!(point_in_polygon(V2::new(1.0, 1.0), &sq) && !point_in_polygon(V2::new(3.0, 1.0), &sq));
         assert!((signed_area(&sq) - 4.0).abs() < 1e-12);
         // An L shape: 6 vertices, 4 triangles covering its area of 3.
-        let l = [V2::new(0.0, 0.0), V2::new(2.0, 0.0), V2::new(2.0, 1.0), V2::new(1.0, 1.0), V2::new(1.0, 2.0), V2::new(0.0, 2.0)];
+        let l = [
+            V2::new(0.0, 0.0),
+            V2::new(2.0, 0.0),
+            V2::new(2.0, 1.0),
+            V2::new(1.0, 1.0),
+            V2::new(1.0, 2.0),
+            V2::new(0.0, 2.0),
+        ];
         let tris = triangulate(&l);
         assert_eq!(tris.len(), 4);
         let area: f64 = tris.iter().map(|t| signed_area(&[l[t[0]], l[t[1]], l[t[2]]]).abs()).sum();

@@ -150,7 +150,8 @@ impl Layout {
             let len = e.length_m();
             let st = Polyline2::stations(0.0, len, STATION_STEP_M);
             let (hl, hr) = (e.half_width_m(true, town.drive), e.half_width_m(false, town.drive));
-            let (ha, hb) = (town.intersections[e.from.0].curb_height_m, town.intersections[e.to.0].curb_height_m);
+            let (ha, hb) =
+                (town.intersections[e.from.0].curb_height_m, town.intersections[e.to.0].curb_height_m);
             let curb: Vec<f64> = st.iter().map(|s| lerp(ha, hb, s / len.max(1e-9))).collect();
             let left = cl.offset_points(&st, |_| hl);
             let right = cl.offset_points(&st, |_| -hr);
@@ -194,14 +195,20 @@ impl Layout {
     fn edge_markings(out: &mut Layout, town: &Town, ei: usize, e: &RoadEdge) {
         let cl = &e.centerline;
         let drive = town.drive;
-        let (ma, mb) = (e.end_markings(true, town.crossing_length_m), e.end_markings(false, town.crossing_length_m));
+        let (ma, mb) =
+            (e.end_markings(true, town.crossing_length_m), e.end_markings(false, town.crossing_length_m));
         let (p0, p1) = (ma.paint_start, e.length_m() - mb.paint_start);
         let (hl, hr) = (e.half_width_m(true, drive), e.half_width_m(false, drive));
         let divider_colour = if drive == DriveSide::Right { PaintColour::Yellow } else { PaintColour::White };
         if p1 > p0 + 1.0 {
             // Road divider: one map line at the centre, one or two painted lines.
             let st = Polyline2::stations(p0, p1, STATION_STEP_M);
-            out.road_dividers.push(DividerLine { edge: ei, pts: cl.offset_points(&st, |_| 0.0), dir: None, inner_lane: 0 });
+            out.road_dividers.push(DividerLine {
+                edge: ei,
+                pts: cl.offset_points(&st, |_| 0.0),
+                dir: None,
+                inner_lane: 0,
+            });
             let offsets: Vec<f64> = match e.divider {
                 DividerStyle::Single => vec![0.0],
                 DividerStyle::Double => vec![-(e.divider_gap_m * 0.5 - 0.06), e.divider_gap_m * 0.5 - 0.06],
@@ -209,7 +216,12 @@ impl Layout {
             let width = if e.divider == DividerStyle::Single { 0.15 } else { 0.1 };
             for o in offsets {
                 let (l, r) = along(cl, p0, p1, o, width);
-                out.paint.push(PaintPiece { left: l, right: r, colour: divider_colour, kind: PaintKind::RoadDivider });
+                out.paint.push(PaintPiece {
+                    left: l,
+                    right: r,
+                    colour: divider_colour,
+                    kind: PaintKind::RoadDivider,
+                });
             }
             // Lane dividers between lanes of one direction: continuous map line, dashed paint.
             for dir in [Dir::Forward, Dir::Backward] {
@@ -226,7 +238,12 @@ impl Layout {
                         let s_end = (s + DASH_M.0).min(p1);
                         if s_end - s > 0.5 {
                             let (l, r) = along(cl, s, s_end, boundary, 0.12);
-                            out.paint.push(PaintPiece { left: l, right: r, colour: PaintColour::White, kind: PaintKind::LaneDivider });
+                            out.paint.push(PaintPiece {
+                                left: l,
+                                right: r,
+                                colour: PaintColour::White,
+                                kind: PaintKind::LaneDivider,
+                            });
                         }
                         s += DASH_M.0 + DASH_M.1;
                     }
@@ -235,7 +252,12 @@ impl Layout {
             if e.edge_lines {
                 for lat in [hl - 0.35, -(hr - 0.35)] {
                     let (l, r) = along(cl, p0, p1, lat, 0.15);
-                    out.paint.push(PaintPiece { left: l, right: r, colour: PaintColour::White, kind: PaintKind::EdgeLine });
+                    out.paint.push(PaintPiece {
+                        left: l,
+                        right: r,
+                        colour: PaintColour::White,
+                        kind: PaintKind::EdgeLine,
+                    });
                 }
             }
         }
@@ -249,20 +271,31 @@ impl Layout {
                 while lat + 0.5 <= hl - 0.3 {
                     let (a, b) = (s0.min(s1), s0.max(s1));
                     let (l, r) = along(cl, a, b, lat + 0.25, 0.5);
-                    out.paint.push(PaintPiece { left: l, right: r, colour: PaintColour::White, kind: PaintKind::Zebra });
+                    out.paint.push(PaintPiece {
+                        left: l,
+                        right: r,
+                        colour: PaintColour::White,
+                        kind: PaintKind::Zebra,
+                    });
                     lat += 1.0;
                 }
             }
             // The stop line spans the lanes arriving at this end.
             let arriving = if at_start { Dir::Backward } else { Dir::Forward };
             let sign = e.side_sign(arriving, drive);
-            let (inner, outer) = (sign * e.divider_gap_m * 0.5, sign * (e.half_width_m(sign > 0.0, drive) - 0.2));
+            let (inner, outer) =
+                (sign * e.divider_gap_m * 0.5, sign * (e.half_width_m(sign > 0.0, drive) - 0.2));
             let (s0, s1) = (e.s_from_end(at_start, m.stop_line.0), e.s_from_end(at_start, m.stop_line.1));
             let ring = across(cl, s0, s1, inner, outer);
             let (a, b) = (s0.min(s1), s0.max(s1));
             let mid = (inner + outer) * 0.5;
             let (l, r) = along(cl, a, b, mid, (outer - inner).abs());
-            out.paint.push(PaintPiece { left: l, right: r, colour: PaintColour::White, kind: PaintKind::StopLine });
+            out.paint.push(PaintPiece {
+                left: l,
+                right: r,
+                colour: PaintColour::White,
+                kind: PaintKind::StopLine,
+            });
             out.stop_lines.push((EndPatch { edge: ei, at_start, ring }, crossing_index));
         }
     }

@@ -110,7 +110,12 @@ pub fn intensity(material: Material, rgb: [u8; 3], cos_i: f32, noise: f32) -> f3
 }
 
 /// Casts one sweep from the sensor at `world_from_sensor`. `noise_key` seeds the per-ray noise.
-pub fn simulate_sweep(spec: &LidarSpec, scene: &SceneView<'_>, world_from_sensor: &Pose, noise_key: u64) -> Sweep {
+pub fn simulate_sweep(
+    spec: &LidarSpec,
+    scene: &SceneView<'_>,
+    world_from_sensor: &Pose,
+    noise_key: u64,
+) -> Sweep {
     let frame = Frame32::new(world_from_sensor);
     let origin = frame.origin();
     let rings = spec.elevations_deg.len();
@@ -157,7 +162,8 @@ pub fn simulate_sweep(spec: &LidarSpec, scene: &SceneView<'_>, world_from_sensor
         })
         .collect();
     let n: usize = columns.iter().map(Vec::len).sum();
-    let mut sweep = Sweep { points: Vec::with_capacity(n), objects: Vec::with_capacity(n), rays: spec.rays_per_sweep() };
+    let mut sweep =
+        Sweep { points: Vec::with_capacity(n), objects: Vec::with_capacity(n), rays: spec.rays_per_sweep() };
     for col in columns {
         for (p, o) in col {
             sweep.points.push(p);
@@ -191,7 +197,13 @@ mod tests {
         let (c, d) = (V2::new(-200.0, -200.0), V2::new(200.0, -200.0));
         mb.strip(&[a, b], &[c, d], 0.0, 0.0, Surface::of(Material::Asphalt));
         // A painted stripe 2 m wide along x from 5 m to 15 m ahead.
-        mb.strip(&[V2::new(5.0, 1.0), V2::new(15.0, 1.0)], &[V2::new(5.0, -1.0), V2::new(15.0, -1.0)], 0.005, 0.005, Surface::of(Material::PaintWhite));
+        mb.strip(
+            &[V2::new(5.0, 1.0), V2::new(15.0, 1.0)],
+            &[V2::new(5.0, -1.0), V2::new(15.0, -1.0)],
+            0.005,
+            0.005,
+            Surface::of(Material::PaintWhite),
+        );
         mb.build().unwrap().unwrap()
     }
 
@@ -225,7 +237,12 @@ mod tests {
         }
         let mean = |v: &[f32]| v.iter().sum::<f32>() / v.len().max(1) as f32;
         assert!(paint.len() > 20);
-        assert!(mean(&paint) > 50.0 && mean(&asphalt) < 12.0 && mean(&asphalt) > 3.0, "paint {} asphalt {}", mean(&paint), mean(&asphalt));
+        assert!(
+            mean(&paint) > 50.0 && mean(&asphalt) < 12.0 && mean(&asphalt) > 3.0,
+            "paint {} asphalt {}",
+            mean(&paint),
+            mean(&asphalt)
+        );
         // Ring 0 is the lowest beam: its points are nearest.
         let r0 = sweep.points.iter().filter(|p| p[4] == 0.0).map(|p| p[0].hypot(p[1])).fold(0.0f32, f32::max);
         assert!((r0 - 1.84 / (30.67f32.to_radians().tan())).abs() < 0.2, "ring 0 range {r0}");

@@ -427,13 +427,17 @@ pub fn build_map(town: &Town, layout: &Layout, rng: &mut SynthRng) -> MapExpansi
                     let ty = seg_type(lat);
                     sparse
                         .iter()
-                        .map(|&u| DividerSegmentRec { node_token: b.node(at(u, lat)), segment_type: ty.to_string() })
+                        .map(|&u| DividerSegmentRec {
+                            node_token: b.node(at(u, lat)),
+                            segment_type: ty.to_string(),
+                        })
                         .collect()
                 };
                 let left_segs = segs(l);
                 let right_segs = segs(r);
                 let token = b.rng.token();
-                let centre: Vec<V2> = us.iter().map(|&u| at(u, e.lane_offset_m(dir, j, town.drive))).collect();
+                let centre: Vec<V2> =
+                    us.iter().map(|&u| at(u, e.lane_offset_m(dir, j, town.drive))).collect();
                 b.map.arcline_path_3.insert(token.clone(), arclines(&centre));
                 b.map.lane.push(LaneRec {
                     token: token.clone(),
@@ -466,7 +470,10 @@ pub fn build_map(town: &Town, layout: &Layout, rng: &mut SynthRng) -> MapExpansi
                     let token = b.rng.token();
                     b.map.lane_connector.push(PolygonLayerRec { token: token.clone(), polygon_token: poly });
                     b.map.arcline_path_3.insert(token.clone(), arclines(&pts));
-                    let (Some(a), Some(c)) = (lane_token.get(&from).cloned(), lane_token.get(&to).cloned()) else { continue };
+                    let (Some(a), Some(c)) = (lane_token.get(&from).cloned(), lane_token.get(&to).cloned())
+                    else {
+                        continue;
+                    };
                     b.map.connectivity.entry(a.clone()).or_default().outgoing.push(token.clone());
                     b.map.connectivity.entry(c.clone()).or_default().incoming.push(token.clone());
                     let conn = b.map.connectivity.entry(token).or_default();
@@ -513,7 +520,11 @@ pub fn build_map(town: &Town, layout: &Layout, rng: &mut SynthRng) -> MapExpansi
     for d in &layout.road_dividers {
         let (line, _) = b.line(&d.pts);
         let token = b.rng.token();
-        b.map.road_divider.push(RoadDividerRec { token, line_token: line, road_segment_token: edge_segment[d.edge].clone() });
+        b.map.road_divider.push(RoadDividerRec {
+            token,
+            line_token: line,
+            road_segment_token: edge_segment[d.edge].clone(),
+        });
     }
     for d in &layout.lane_dividers {
         let (line, nodes) = b.line(&d.pts);
@@ -537,7 +548,12 @@ mod tests {
     #[test]
     fn every_reference_resolves_and_layers_are_filled() {
         let mut rng = SynthRng::new(21, Stream::Town(0));
-        let town = Town::generate(&mut rng, "singapore-onenorth", DriveSide::Left, TownParams { grid: (3, 3), ..Default::default() });
+        let town = Town::generate(
+            &mut rng,
+            "singapore-onenorth",
+            DriveSide::Left,
+            TownParams { grid: (3, 3), ..Default::default() },
+        );
         let layout = Layout::of(&town);
         let mut trng = SynthRng::new(21, Stream::MapTokens(0));
         let m = build_map(&town, &layout, &mut trng);
@@ -545,20 +561,37 @@ mod tests {
         let lines: BTreeSet<&str> = m.line.iter().map(|n| n.token.as_str()).collect();
         let polys: BTreeSet<&str> = m.polygon.iter().map(|n| n.token.as_str()).collect();
         assert_eq!(nodes.len(), m.node.len(), "duplicate node tokens");
-        assert!(m.polygon.iter().all(|p| p.exterior_node_tokens.len() >= 3 && p.exterior_node_tokens.iter().all(|t| nodes.contains(t.as_str()))));
-        assert!(m.line.iter().all(|l| l.node_tokens.len() >= 2 && l.node_tokens.iter().all(|t| nodes.contains(t.as_str()))));
-        for p in m.road_segment.iter().map(|r| &r.polygon_token).chain(m.lane.iter().map(|r| &r.polygon_token)).chain(m.ped_crossing.iter().map(|r| &r.polygon_token)) {
+        assert!(m.polygon.iter().all(|p| p.exterior_node_tokens.len() >= 3
+            && p.exterior_node_tokens.iter().all(|t| nodes.contains(t.as_str()))));
+        assert!(m
+            .line
+            .iter()
+            .all(|l| l.node_tokens.len() >= 2 && l.node_tokens.iter().all(|t| nodes.contains(t.as_str()))));
+        for p in m
+            .road_segment
+            .iter()
+            .map(|r| &r.polygon_token)
+            .chain(m.lane.iter().map(|r| &r.polygon_token))
+            .chain(m.ped_crossing.iter().map(|r| &r.polygon_token))
+        {
             assert!(polys.contains(p.as_str()));
         }
         assert!(m.road_divider.iter().all(|d| lines.contains(d.line_token.as_str())));
         assert!(m.lane_divider.iter().all(|d| lines.contains(d.line_token.as_str())));
-        assert!(!m.ped_crossing.is_empty() && !m.lane.is_empty() && !m.walkway.is_empty() && !m.lane_connector.is_empty());
+        assert!(
+            !m.ped_crossing.is_empty()
+                && !m.lane.is_empty()
+                && !m.walkway.is_empty()
+                && !m.lane_connector.is_empty()
+        );
         assert!(m.road_segment.iter().any(|r| r.is_intersection));
         for lane in &m.lane {
             assert!(m.arcline_path_3.contains_key(&lane.token) && m.connectivity.contains_key(&lane.token));
         }
         // Every lane leads somewhere.
-        assert!(m.lane.iter().filter(|l| m.connectivity[&l.token].outgoing.is_empty()).count() < m.lane.len() / 3);
+        assert!(
+            m.lane.iter().filter(|l| m.connectivity[&l.token].outgoing.is_empty()).count() < m.lane.len() / 3
+        );
     }
 
     #[test]

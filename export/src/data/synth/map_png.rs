@@ -111,8 +111,10 @@ mod tests {
     fn fill_covers_the_square_with_row_zero_at_the_top() {
         let mut r = GreyRaster::new((10.0, 10.0), 1.0);
         r.fill(&[V2::new(1.0, 7.0), V2::new(3.0, 7.0), V2::new(3.0, 9.0), V2::new(1.0, 9.0)], 255);
-        let set: Vec<(usize, usize)> =
-            (0..10).flat_map(|row| (0..10).map(move |c| (row, c))).filter(|&(row, c)| r.pixels[row * 10 + c] == 255).collect();
+        let set: Vec<(usize, usize)> = (0..10)
+            .flat_map(|row| (0..10).map(move |c| (row, c)))
+            .filter(|&(row, c)| r.pixels[row * 10 + c] == 255)
+            .collect();
         // y in [7, 9) -> rows 1 and 2 (row 0 covers y in [9, 10)); x in [1, 3) -> columns 1 and 2.
         assert_eq!(set, vec![(1, 1), (1, 2), (2, 1), (2, 2)]);
     }

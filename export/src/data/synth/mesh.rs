@@ -72,7 +72,14 @@ impl MeshBuilder {
     }
 
     /// A strip between two polylines of equal length with a height per vertex.
-    pub fn strip_varying(&mut self, left: &[V2], right: &[V2], z_left: &[f64], z_right: &[f64], surface: Surface) {
+    pub fn strip_varying(
+        &mut self,
+        left: &[V2],
+        right: &[V2],
+        z_left: &[f64],
+        z_right: &[f64],
+        surface: Surface,
+    ) {
         let n = left.len().min(right.len()).min(z_left.len()).min(z_right.len());
         for i in 1..n {
             self.quad(
@@ -144,12 +151,7 @@ impl MeshBuilder {
 
     /// An ellipsoid (a once-subdivided octahedron, 32 triangles) centred at `(center, z_m)`.
     pub fn ellipsoid(&mut self, center: V2, z_m: f64, radii_m: [f64; 3], surface: Surface, object: u32) {
-        let axes = [
-            [1.0, 0.0, 0.0],
-            [0.0, 1.0, 0.0],
-            [-1.0, 0.0, 0.0],
-            [0.0, -1.0, 0.0],
-        ];
+        let axes = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]];
         let top = [0.0, 0.0, 1.0];
         let bottom = [0.0, 0.0, -1.0];
         let mid = |a: [f64; 3], b: [f64; 3]| {

@@ -75,8 +75,13 @@ fn glyph(c: char) -> [u8; 5] {
 /// A colour for LiDAR intensity (0 dark blue, about 50 yellow, 100 and more red).
 pub fn intensity_colour(v: f32) -> [u8; 3] {
     let t = (v / 100.0).clamp(0.0, 1.0);
-    let stops: [(f32, [f32; 3]); 5] =
-        [(0.0, [40.0, 50.0, 160.0]), (0.12, [40.0, 150.0, 230.0]), (0.3, [60.0, 210.0, 120.0]), (0.55, [250.0, 220.0, 40.0]), (1.0, [240.0, 40.0, 30.0])];
+    let stops: [(f32, [f32; 3]); 5] = [
+        (0.0, [40.0, 50.0, 160.0]),
+        (0.12, [40.0, 150.0, 230.0]),
+        (0.3, [60.0, 210.0, 120.0]),
+        (0.55, [250.0, 220.0, 40.0]),
+        (1.0, [240.0, 40.0, 30.0]),
+    ];
     for w in stops.windows(2) {
         let ((a, ca), (b, cb)) = (w[0], w[1]);
         if t <= b {
@@ -180,7 +185,8 @@ pub fn write_preview(
     let (ox, oy) = (0i64, 36i64);
     c.rect(ox, oy, bev as i64, bev as i64, [0, 0, 0]);
     // Ego frame: x forward = up, y left = left. 1 px = 0.1 m; the ego at the centre.
-    let to_px = |x: f64, y: f64| (ox as f64 + bev as f64 * 0.5 - y / res, oy as f64 + bev as f64 * 0.5 - x / res);
+    let to_px =
+        |x: f64, y: f64| (ox as f64 + bev as f64 * 0.5 - y / res, oy as f64 + bev as f64 * 0.5 - x / res);
     for ring_m in [10.0, 20.0, 30.0] {
         let n = 720;
         for k in 0..n {
@@ -216,9 +222,20 @@ pub fn write_preview(
     for b in boxes {
         draw_box(b, [255, 255, 255], &mut c);
     }
-    let ego = BoxInEgo { center: V2::new(super::ego::CENTER_AHEAD_OF_ORIGIN_M, 0.0), yaw_rad: 0.0, length_m: 4.08, width_m: 1.73 };
+    let ego = BoxInEgo {
+        center: V2::new(super::ego::CENTER_AHEAD_OF_ORIGIN_M, 0.0),
+        yaw_rad: 0.0,
+        length_m: 4.08,
+        width_m: 1.73,
+    };
     draw_box(&ego, [255, 80, 255], &mut c);
-    c.text(ox + 6, oy + bev as i64 - 22, "LIDAR FROM ABOVE, EGO FRAME, 80 M X 80 M, RINGS 10/20/30 M", 2, [200, 200, 200]);
+    c.text(
+        ox + 6,
+        oy + bev as i64 - 22,
+        "LIDAR FROM ABOVE, EGO FRAME, 80 M X 80 M, RINGS 10/20/30 M",
+        2,
+        [200, 200, 200],
+    );
     let (cx, cy) = (bev + 24, 36usize);
     c.text(cx as i64, cy as i64, cam_name, 2, [230, 230, 230]);
     c.blit(cx, cy + 14, cam_rgb, cw, ch);

@@ -156,7 +156,8 @@ impl RoadEdge {
 
     /// Half width of the carriageway on the left (`true`) or right side of the centreline.
     pub fn half_width_m(&self, left: bool, drive: DriveSide) -> f64 {
-        let dir = if (self.side_sign(Dir::Forward, drive) > 0.0) == left { Dir::Forward } else { Dir::Backward };
+        let dir =
+            if (self.side_sign(Dir::Forward, drive) > 0.0) == left { Dir::Forward } else { Dir::Backward };
         self.divider_gap_m * 0.5 + self.lanes[dir.index()] as f64 * self.lane_width_m
     }
 
@@ -425,7 +426,8 @@ impl Town {
         let mut gaps = Vec::new();
         for (i, &a) in present.iter().enumerate() {
             let b = present[(i + 1) % present.len()];
-            let (Some((_, a_left)), Some((b_right, _))) = (self.arm_corners(n, a), self.arm_corners(n, b)) else {
+            let (Some((_, a_left)), Some((b_right, _))) = (self.arm_corners(n, a), self.arm_corners(n, b))
+            else {
                 continue;
             };
             let (da, db) = (node.arm_dir(a), node.arm_dir(b));
@@ -534,7 +536,10 @@ mod tests {
             let ring = t.intersection_ring(n);
             assert!(signed_area(&ring) > 0.0, "ring {n} is not counter-clockwise");
             // A simple polygon: its triangulation covers exactly its area.
-            let tri_area: f64 = triangulate(&ring).iter().map(|t| signed_area(&[ring[t[0]], ring[t[1]], ring[t[2]]]).abs()).sum();
+            let tri_area: f64 = triangulate(&ring)
+                .iter()
+                .map(|t| signed_area(&[ring[t[0]], ring[t[1]], ring[t[2]]]).abs())
+                .sum();
             assert!((tri_area - signed_area(&ring)).abs() < 1e-6 * tri_area, "ring {n} is not simple");
             assert!(
                 point_in_polygon(t.intersections[n].center, &ring),
@@ -553,6 +558,8 @@ mod tests {
         assert!(e.lane_offset_m(Dir::Forward, 0, DriveSide::Right) < 0.0);
         assert!(e.lane_offset_m(Dir::Forward, 0, DriveSide::Left) > 0.0);
         let (inner, outer) = e.lane_bounds_m(Dir::Backward, 0, DriveSide::Right);
-        assert!((inner - e.divider_gap_m * 0.5).abs() < 1e-12 && (outer - inner - e.lane_width_m).abs() < 1e-12);
+        assert!(
+            (inner - e.divider_gap_m * 0.5).abs() < 1e-12 && (outer - inner - e.lane_width_m).abs() < 1e-12
+        );
     }
 }

@@ -99,7 +99,13 @@ pub fn exits(town: &Town, edge: usize, dir: Dir) -> Vec<Exit> {
                 }
             }
         };
-        out.push(Exit { node, arm: k, edge: a.edge, dir: if a.at_start { Dir::Forward } else { Dir::Backward }, turn });
+        out.push(Exit {
+            node,
+            arm: k,
+            edge: a.edge,
+            dir: if a.at_start { Dir::Forward } else { Dir::Backward },
+            turn,
+        });
     }
     out
 }
@@ -153,9 +159,8 @@ impl Path {
         let line = Polyline2::new(pts).resampled(step_m);
         let p = line.points();
         let n = p.len();
-        let heading: Vec<f64> = (0..n)
-            .map(|i| (p[(i + 1).min(n - 1)] - p[i.saturating_sub(1)]).angle())
-            .collect();
+        let heading: Vec<f64> =
+            (0..n).map(|i| (p[(i + 1).min(n - 1)] - p[i.saturating_sub(1)]).angle()).collect();
         let w = 4;
         let mut limit: Vec<f64> = (0..n)
             .map(|i| {
@@ -200,7 +205,14 @@ impl Path {
 }
 
 /// Builds a route of at least `min_length_m` starting on lane `start` at travel distance `u0_m`.
-pub fn build_route(town: &Town, rng: &mut SynthRng, start: LaneRef, u0_m: f64, min_length_m: f64, desired_mps: f64) -> Path {
+pub fn build_route(
+    town: &Town,
+    rng: &mut SynthRng,
+    start: LaneRef,
+    u0_m: f64,
+    min_length_m: f64,
+    desired_mps: f64,
+) -> Path {
     let mut pts: Vec<V2> = Vec::new();
     let mut edges = Vec::new();
     let mut cur = start;
@@ -223,12 +235,14 @@ pub fn build_route(town: &Town, rng: &mut SynthRng, start: LaneRef, u0_m: f64, m
         let e = &town.edges[cur.edge];
         let len = e.length_m();
         let target = exit.map_or(cur.lane, |x| lane_for_turn(town, cur.edge, cur.dir, x.turn, cur.lane));
-        let (o1, o2) = (e.lane_offset_m(cur.dir, cur.lane, town.drive), e.lane_offset_m(cur.dir, target, town.drive));
+        let (o1, o2) =
+            (e.lane_offset_m(cur.dir, cur.lane, town.drive), e.lane_offset_m(cur.dir, target, town.drive));
         let changes = cur.lane.abs_diff(target) as f64;
         let ub = len - 22.0;
         let ua = (ub - 30.0 * changes).max(u + 5.0);
         let do_change = changes > 0.0 && ub - ua >= 12.0;
-        let offset = |uu: f64| if do_change { o1 + (o2 - o1) * smoothstep((uu - ua) / (ub - ua)) } else { o1 };
+        let offset =
+            |uu: f64| if do_change { o1 + (o2 - o1) * smoothstep((uu - ua) / (ub - ua)) } else { o1 };
         for uu in Polyline2::stations(u, len, 1.0) {
             pts.push(lane_point(town, cur.edge, cur.dir, offset(uu), uu));
         }
@@ -284,7 +298,10 @@ mod tests {
             let mut min_limit = f64::INFINITY;
             while s < path.length_m() {
                 let p = path.point_at(s);
-                assert!(rings.iter().any(|r| point_in_polygon(p, r)), "{drive:?}: route leaves the road at s={s}");
+                assert!(
+                    rings.iter().any(|r| point_in_polygon(p, r)),
+                    "{drive:?}: route leaves the road at s={s}"
+                );
                 min_limit = min_limit.min(path.limit_at(s));
                 s += 2.0;
             }

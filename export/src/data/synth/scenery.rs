@@ -241,13 +241,33 @@ impl Scenery {
             let glass = Surface::of(Material::Window);
             let mut z = 3.2;
             while z + 1.6 < b.height_m {
-                mb.cuboid(b.center, b.yaw_rad, b.length_m + 0.06, b.depth_m - 1.0, z, 1.3, glass, glass, NO_OBJECT);
+                mb.cuboid(
+                    b.center,
+                    b.yaw_rad,
+                    b.length_m + 0.06,
+                    b.depth_m - 1.0,
+                    z,
+                    1.3,
+                    glass,
+                    glass,
+                    NO_OBJECT,
+                );
                 z += 3.2;
             }
         }
         let (bark, leaves) = (Surface::of(Material::Bark), Surface::of(Material::Foliage));
         for t in &self.trees {
-            mb.cuboid(t.pos, 0.0, 0.3, 0.3, super::world::GROUND_Z_M, t.trunk_m + t.crown_m * 0.5, bark, bark, NO_OBJECT);
+            mb.cuboid(
+                t.pos,
+                0.0,
+                0.3,
+                0.3,
+                super::world::GROUND_Z_M,
+                t.trunk_m + t.crown_m * 0.5,
+                bark,
+                bark,
+                NO_OBJECT,
+            );
             let r = t.crown_m;
             mb.ellipsoid(t.pos, t.trunk_m + r * 0.8, [r, r, r * 0.85], leaves, NO_OBJECT);
         }
@@ -255,7 +275,17 @@ impl Scenery {
         for p in &self.poles {
             mb.cuboid(p.pos, 0.0, 0.18, 0.18, p.base_z_m, p.height_m, metal, metal, NO_OBJECT);
             let d = V2::from_angle(p.arm_yaw_rad);
-            mb.cuboid(p.pos + d * 0.9, p.arm_yaw_rad, 1.8, 0.12, p.base_z_m + p.height_m - 0.15, 0.12, metal, metal, NO_OBJECT);
+            mb.cuboid(
+                p.pos + d * 0.9,
+                p.arm_yaw_rad,
+                1.8,
+                0.12,
+                p.base_z_m + p.height_m - 0.15,
+                0.12,
+                metal,
+                metal,
+                NO_OBJECT,
+            );
         }
     }
 }

@@ -54,7 +54,11 @@ impl Snapshot {
 
     /// The world as the sensors see it.
     pub fn view(&self) -> SceneView<'_> {
-        SceneView { statics: &self.statics, ground: Some(super::world::ground_plane()), movers: self.movers.as_ref() }
+        SceneView {
+            statics: &self.statics,
+            ground: Some(super::world::ground_plane()),
+            movers: self.movers.as_ref(),
+        }
     }
 
     /// `world_from_lidar` of LIDAR_TOP.

@@ -4,9 +4,9 @@
 
 use super::actors::{ActorKind, ActorShape};
 use super::geom2::{wrap_angle, V2};
-use super::route::Path;
 use super::rng::SynthRng;
 use super::road_graph::Town;
+use super::route::Path;
 
 /// IDM maximum acceleration, m/s².
 const IDM_ACCEL: f64 = 1.4;
@@ -57,7 +57,8 @@ pub fn simulate(drivers: &mut [Driver], steps: usize, dt_s: f64) -> Vec<Vec<Acto
             })
             .collect();
         // Who is on whose path, and how far ahead.
-        let leaders: Vec<Option<(usize, f64)>> = (0..drivers.len()).map(|i| find_leader(drivers, &states, i)).collect();
+        let leaders: Vec<Option<(usize, f64)>> =
+            (0..drivers.len()).map(|i| find_leader(drivers, &states, i)).collect();
         for (i, d) in drivers.iter_mut().enumerate() {
             let mut lead = leaders[i];
             if let Some((j, dist)) = lead {
@@ -73,9 +74,12 @@ pub fn simulate(drivers: &mut [Driver], steps: usize, dt_s: f64) -> Vec<Vec<Acto
             let interaction = match lead {
                 Some((j, dist)) => {
                     let gap = (dist - 0.5 * (lengths[i] + lengths[j])).max(0.1);
-                    let closing = states[j].speed_mps * wrap_angle(states[j].yaw_rad - states[i].yaw_rad).cos().max(0.0);
+                    let closing = states[j].speed_mps
+                        * wrap_angle(states[j].yaw_rad - states[i].yaw_rad).cos().max(0.0);
                     let dv = d.v_mps - closing;
-                    let s_star = IDM_GAP_M + d.v_mps * IDM_HEADWAY_S + d.v_mps * dv / (2.0 * (IDM_ACCEL * IDM_DECEL).sqrt());
+                    let s_star = IDM_GAP_M
+                        + d.v_mps * IDM_HEADWAY_S
+                        + d.v_mps * dv / (2.0 * (IDM_ACCEL * IDM_DECEL).sqrt());
                     (s_star.max(0.0) / gap).powi(2)
                 }
                 None => 0.0,
@@ -154,7 +158,8 @@ impl Walker {
         let raw = self.s0_m - lo + self.v_mps * t_s;
         let period = 2.0 * span;
         let m = raw.rem_euclid(period);
-        let (s, forward) = if m <= span { (lo + m, self.v_mps >= 0.0) } else { (lo + period - m, self.v_mps < 0.0) };
+        let (s, forward) =
+            if m <= span { (lo + m, self.v_mps >= 0.0) } else { (lo + period - m, self.v_mps < 0.0) };
         let (p, tan) = e.centerline.sample(s);
         let yaw = if self.v_mps == 0.0 {
             self.stand_yaw_rad
@@ -163,7 +168,8 @@ impl Walker {
         } else {
             (-tan).angle()
         };
-        let state = ActorState { pos: p + tan.left() * self.lateral_m, yaw_rad: yaw, speed_mps: self.v_mps.abs() };
+        let state =
+            ActorState { pos: p + tan.left() * self.lateral_m, yaw_rad: yaw, speed_mps: self.v_mps.abs() };
         (state, town.curb_height_m(self.edge, s))
     }
 }
@@ -171,9 +177,9 @@ impl Walker {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::data::synth::route::{build_route, LaneRef};
     use crate::data::synth::rng::Stream;
     use crate::data::synth::road_graph::{Dir, DriveSide, TownParams};
+    use crate::data::synth::route::{build_route, LaneRef};
 
     #[test]
     fn a_follower_keeps_its_distance_and_speeds_are_plausible() {
@@ -184,8 +190,10 @@ mod tests {
         // The same route driven by a slow leader 25 m ahead.
         let slow = Path::new((0..300).map(|k| fast.point_at(k as f64 * 2.0)).collect(), 3.0, vec![]);
         let car = ActorShape::random(ActorKind::Car, &mut rng);
-        let mut drivers =
-            vec![Driver { path: fast, s_m: 0.0, v_mps: 12.0, shape: car }, Driver { path: slow, s_m: 25.0, v_mps: 3.0, shape: car }];
+        let mut drivers = vec![
+            Driver { path: fast, s_m: 0.0, v_mps: 12.0, shape: car },
+            Driver { path: slow, s_m: 25.0, v_mps: 3.0, shape: car },
+        ];
         let states = simulate(&mut drivers, 400, 0.05);
         for st in &states {
             let gap = st[0].pos.dist(st[1].pos);

@@ -238,7 +238,8 @@ pub struct Tables {
 
 /// Writes `value` as pretty JSON to `path`.
 pub fn write_json<T: Serialize + ?Sized>(path: &Path, value: &T) -> Result<()> {
-    let bytes = serde_json::to_vec_pretty(value).map_err(|e| Error::Internal(format!("{}: JSON: {e}", path.display())))?;
+    let bytes = serde_json::to_vec_pretty(value)
+        .map_err(|e| Error::Internal(format!("{}: JSON: {e}", path.display())))?;
     std::fs::write(path, bytes).map_err(|e| Error::io(path, e))
 }
 
