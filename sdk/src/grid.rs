@@ -119,6 +119,10 @@ impl GridSpec {
         if !(z_in_ego_m >= self.z_min_m && z_in_ego_m < self.z_max_m) {
             return None;
         }
+        // The binning is `floor((v - min) / resolution)` with an IEEE division, kept inside
+        // [0, cells): the one definition that the pillarization reproduces bit for bit. At the
+        // upper edge, f32 rounding of the division decides (a point within 1 ulp of x_max_m can
+        // fall in the last column).
         let c = ((x_in_ego_m - self.x_min_m) / self.resolution_m).floor();
         let r = ((y_in_ego_m - self.y_min_m) / self.resolution_m).floor();
         // NaN fails both comparisons.
@@ -159,7 +163,8 @@ mod tests {
         assert_eq!((g.rows(), g.cols()), (200, 400));
         assert_eq!(g.cell_of(-30.0, -15.0, 0.0), Some((0, 0)));
         assert_eq!(g.cell_of(29.99, 14.99, 0.0), Some((199, 399)));
-        assert_eq!(g.cell_of(30.0, 0.0, 0.0), None);
+        assert_eq!(g.cell_of(30.001, 0.0, 0.0), None);
+        assert_eq!(g.cell_of(0.0, 15.001, 0.0), None);
         assert_eq!(g.cell_of(f32::NAN, 0.0, 0.0), None);
         assert_eq!(g.cell_of(0.0, 0.0, 10.0), None);
         let (x, y) = g.cell_centre_m(0, 0);

@@ -2,6 +2,8 @@
 //! - the official nuScenes devkit loads it unchanged (`tests/python/check_devkit.py`),
 //! - the same seed writes the same bytes (on any number of threads), another seed different ones,
 //! - the tables link up (prev/next per sensor, keyframes, sweeps),
+//! - the project's own loader reads it: 3-sweep frames, cameras, boxes, and HDMapNet map
+//!   ground truth with dividers and boundaries around the ego,
 //! - bad options are refused with a clear error.
 
 use std::collections::BTreeMap;
@@ -9,6 +11,9 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 
 use lidar2map::ErrorCode;
+use lidar2map_export::data::nuscenes::NuScenesDataset;
+use lidar2map_export::data::rasterize::MapClass;
+use lidar2map_export::data::sample::{SampleOptions, TrainingSample};
 use lidar2map_export::data::synth::{generate, GenerateConfig};
 
 fn tiny(out: &Path, seed: u64, cameras: usize) -> GenerateConfig {
@@ -148,6 +153,28 @@ fn tables_link_up_per_sensor() {
     let splits: serde_json::Value =
         serde_json::from_slice(&std::fs::read(dir.path().join("splits.json")).unwrap()).unwrap();
     assert_eq!(splits["train"], serde_json::json!(["scene-0001"]));
+}
+
+#[test]
+fn the_loader_reads_frames_and_map_ground_truth() {
+    let dir = tempfile::tempdir().unwrap();
+    generate(&tiny(dir.path(), 21, 2)).unwrap();
+    let ds = NuScenesDataset::open(dir.path(), "v1.0-synth").unwrap();
+    let frames = ds.all_frames().unwrap();
+    assert_eq!(frames.len(), 4);
+    let map = ds.map_geometry(&frames[0].location).unwrap();
+    let (mut dividers, mut boundaries) = (0, 0);
+    for f in &frames {
+        assert_eq!(f.cameras.len(), 2);
+        assert!(!f.boxes.is_empty(), "frame {} has no boxes", f.token);
+        let s = TrainingSample::load(f, Some(&map), &SampleOptions::default()).unwrap();
+        assert_eq!(s.sweeps.len(), 3, "the keyframe and two earlier sweeps");
+        assert!(s.sweeps.iter().all(|w| w.points_in_sensor.len() > 10_000));
+        let labels = s.map.unwrap();
+        dividers += labels.count(MapClass::Divider);
+        boundaries += labels.count(MapClass::Boundary);
+    }
+    assert!(dividers > 1000 && boundaries > 1000, "dividers {dividers}, boundaries {boundaries} cells");
 }
 
 #[test]

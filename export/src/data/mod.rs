@@ -1,3 +1,14 @@
-//! Data: the synthetic nuScenes-layout world generator, loaders and ground truth.
+//! Data: the synthetic nuScenes-layout world generator, dataset loaders (nuScenes layout,
+//! Argoverse 2), HDMapNet ground truth, splits.
 
+pub mod av2;
+pub mod geojson;
+pub mod geometry;
+pub mod map_expansion;
+pub mod nuscenes;
+pub mod preview;
+pub mod rasterize;
+pub mod sample;
+pub mod split;
 pub mod synth;
+pub mod vehicle_gt;

@@ -23,7 +23,7 @@ use super::lidar::{simulate_sweep, to_pcd_bin, LidarSpec, Sweep};
 use super::map_expansion::build_map;
 use super::map_png::semantic_prior;
 use super::mesh::{MeshBuilder, TaggedMesh};
-use super::preview::{write_preview, BoxInEgo};
+use super::preview::{write_preview, BoxInEgo, PreviewInputs};
 use super::raycast::SceneView;
 use super::rng::{hash2, Stream, SynthRng};
 use super::road_graph::{Dir, Town, TownParams};
@@ -34,7 +34,11 @@ use super::writer::{
     pose_fields, write_json, CalibratedSensorRec, EgoPoseRec, InstanceRec, LogRec, MapRec, NamedRec,
     SampleAnnotationRec, SampleDataRec, SampleRec, SceneRec, SensorRec, Tables, VisibilityRec,
 };
+use crate::data::map_expansion::MapExpansion;
+use crate::data::rasterize::{rasterize_ego_patch, RasterOptions};
+use lidar2map::points::Point;
 use lidar2map::pose::Pose;
+use lidar2map::GridSpec;
 use lidar2map::{Error, Result};
 
 /// Objects farther than this from the ego are left out of the per-sweep actor mesh, metres.
@@ -532,6 +536,7 @@ fn scene(
                 if let Some(path) = &cfg.preview {
                     preview(
                         path,
+                        &cfg.out_dir,
                         name,
                         town,
                         &sweep,
@@ -729,6 +734,7 @@ fn annotate(
 #[allow(clippy::too_many_arguments)]
 fn preview(
     path: &Path,
+    out_dir: &Path,
     name: &str,
     town: &Town,
     sweep: &Sweep,
@@ -738,14 +744,18 @@ fn preview(
     cam: Option<&CameraSpec>,
     image: Option<&[u8]>,
 ) -> Result<()> {
-    let pts: Vec<[f32; 4]> = sweep
+    let pts: Vec<Point> = sweep
         .points
         .iter()
         .map(|p| {
             let q = ego_from_lidar.transform_point([p[0] as f64, p[1] as f64, p[2] as f64]);
-            [q[0] as f32, q[1] as f32, q[2] as f32, p[3]]
+            Point { x_m: q[0] as f32, y_m: q[1] as f32, z_m: q[2] as f32, intensity: p[3], time_lag_s: 0.0 }
         })
         .collect();
+    // The map ground truth through the loader's reader and rasteriser, from the file just written.
+    let map = MapExpansion::read(&MapExpansion::path_for(out_dir, &town.location))?.to_map_geometry();
+    let grid = GridSpec::MAP_SETTING;
+    let labels = rasterize_ego_patch(&map, &world_from_ego.to_bev(), &grid, &RasterOptions::default())?;
     let t = world_from_ego.translation_m();
     let title = format!(
         "{name} KEYFRAME 5, {}, EGO AT ({:.0}, {:.0}), {} POINTS",
@@ -755,9 +765,12 @@ fn preview(
         pts.len()
     );
     let blank = vec![0u8; 704 * 256 * 3];
-    let (cname, rgb, w, h) = match (cam, image) {
+    let camera = match (cam, image) {
         (Some(c), Some(img)) => (c.channel, img, c.width as usize, c.height as usize),
         _ => ("NO CAMERA", blank.as_slice(), 704, 256),
     };
-    write_preview(path, &title, &pts, boxes, (cname, rgb, w, h))
+    write_preview(
+        path,
+        &PreviewInputs { title: &title, points_in_ego: &pts, boxes, camera, map: Some((&labels, &grid)) },
+    )
 }

@@ -2,6 +2,8 @@
 
 use std::ops::{Add, Mul, Neg, Sub};
 
+use crate::data::geometry::{point_in_ring, ring_signed_area2, Point2};
+
 /// A 2D vector or point in the world's xy plane, metres.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct V2 {
@@ -231,27 +233,31 @@ pub fn line_intersection(p: V2, d: V2, q: V2, e: V2) -> Option<V2> {
     Some(p + d * a)
 }
 
-/// Whether `p` lies inside the closed ring (even-odd rule).
+/// The point as `[x, y]`, the form of [`crate::data::geometry`].
+pub fn point2(p: V2) -> Point2 {
+    [p.x, p.y]
+}
+
+/// A ring as `[x, y]` points.
+pub fn ring2(ring: &[V2]) -> Vec<Point2> {
+    ring.iter().map(|p| point2(*p)).collect()
+}
+
+/// Whether `p` lies inside the closed ring (even-odd rule), by [`point_in_ring`].
 pub fn point_in_polygon(p: V2, ring: &[V2]) -> bool {
-    let mut inside = false;
-    let n = ring.len();
-    for i in 0..n {
-        let a = ring[i];
-        let b = ring[(i + 1) % n];
-        if (a.y > p.y) != (b.y > p.y) {
-            let x = a.x + (p.y - a.y) / (b.y - a.y) * (b.x - a.x);
-            if p.x < x {
-                inside = !inside;
-            }
-        }
-    }
-    inside
+    point_in_ring(point2(p), &ring2(ring))
 }
 
 /// Signed area of a closed ring (positive when counter-clockwise), square metres.
 pub fn signed_area(ring: &[V2]) -> f64 {
-    let n = ring.len();
-    (0..n).map(|i| ring[i].cross(ring[(i + 1) % n])).sum::<f64>() * 0.5
+    ring_signed_area2(&ring2(ring)) * 0.5
+}
+
+fn in_triangle(p: V2, a: V2, b: V2, c: V2) -> bool {
+    let (d1, d2, d3) = ((b - a).cross(p - a), (c - b).cross(p - b), (a - c).cross(p - c));
+    let neg = d1 < 0.0 || d2 < 0.0 || d3 < 0.0;
+    let pos = d1 > 0.0 || d2 > 0.0 || d3 > 0.0;
+    !(neg && pos)
 }
 
 /// Triangulates a simple polygon (either orientation) by ear clipping; indices into `ring`.
@@ -276,9 +282,7 @@ pub fn triangulate(ring: &[V2]) -> Vec<[usize; 3]> {
             if (ccw && turn <= 1e-12) || (!ccw && turn >= -1e-12) {
                 continue;
             }
-            let tri = [a, b, c];
-            let blocked =
-                idx.iter().any(|&j| j != ia && j != ib && j != ic && point_in_polygon(ring[j], &tri));
+            let blocked = idx.iter().any(|&j| j != ia && j != ib && j != ic && in_triangle(ring[j], a, b, c));
             if !blocked {
                 out.push([ia, ib, ic]);
                 idx.remove(k);
