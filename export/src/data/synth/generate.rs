@@ -11,13 +11,12 @@ use std::path::Path;
 use std::time::Instant;
 
 use indicatif::{ProgressBar, ProgressStyle};
-use parry3d::math::Vector;
 
-use super::actors::{park_vehicles, ActorKind, ActorShape, ParkedVehicle};
+use super::actors::{park_vehicles, ActorShape, ParkedVehicle};
+use super::annotations::{annotate, vocab, SceneObject, Source, Vocab};
 use super::camera::{encode_jpeg, nuscenes_cameras, render, CameraSpec, Lighting};
 use super::config::{GenerateConfig, GenerateReport, LOCATIONS};
 use super::ego::{self, Timeline};
-use super::geom2::V2;
 use super::layout::Layout;
 use super::lidar::{simulate_sweep, to_pcd_bin, LidarSpec, Sweep};
 use super::map_expansion::build_map;
@@ -31,8 +30,8 @@ use super::route::{build_route, lane_point, LaneRef};
 use super::scenery::Scenery;
 use super::traffic::{simulate, ActorState, Driver, Walker};
 use super::writer::{
-    pose_fields, write_json, CalibratedSensorRec, EgoPoseRec, InstanceRec, LogRec, MapRec, NamedRec,
-    SampleAnnotationRec, SampleDataRec, SampleRec, SceneRec, SensorRec, Tables, VisibilityRec,
+    pose_fields, write_json, CalibratedSensorRec, EgoPoseRec, LogRec, MapRec, SampleDataRec, SampleRec,
+    SceneRec, Tables,
 };
 use crate::data::map_expansion::MapExpansion;
 use crate::data::rasterize::{rasterize_ego_patch, RasterOptions};
@@ -43,8 +42,6 @@ use lidar2map::{Error, Result};
 
 /// Objects farther than this from the ego are left out of the per-sweep actor mesh, metres.
 const ACTOR_MESH_RADIUS_M: f64 = 95.0;
-/// Objects within this distance of the ego are annotated, metres.
-const ANNOTATION_RADIUS_M: f64 = 60.0;
 /// 2026-05-01 00:00:00 UTC in microseconds: the first scene's start.
 const BASE_TIME_US: i64 = 1_777_593_600_000_000;
 
@@ -56,119 +53,12 @@ struct TownData {
     map_index: usize,
 }
 
-/// Where an object's pose comes from.
-#[derive(Clone, Copy, Debug)]
-enum Source {
-    Parked(usize),
-    Driver(usize),
-    Walker(usize),
-}
-
-struct SceneObject {
-    source: Source,
-    shape: ActorShape,
-    instance: Option<usize>,
-    last_annotation: Option<usize>,
-}
-
-/// Token tables shared by every scene.
-struct Vocab {
-    lidar_sensor: String,
-    camera_sensors: Vec<String>,
-    category: Vec<(ActorKind, String)>,
-    vehicle_moving: String,
-    vehicle_stopped: String,
-    vehicle_parked: String,
-    pedestrian_moving: String,
-    pedestrian_standing: String,
-}
-
 fn mkdir(p: &Path) -> Result<()> {
     std::fs::create_dir_all(p).map_err(|e| Error::io(p, e))
 }
 
 fn write_file(p: &Path, bytes: &[u8]) -> Result<()> {
     std::fs::write(p, bytes).map_err(|e| Error::io(p, e))
-}
-
-fn yaw_quaternion(yaw: f64) -> [f64; 4] {
-    let r = |v: f64| (v * 1e9).round() / 1e9;
-    [r((yaw * 0.5).cos()), 0.0, 0.0, r((yaw * 0.5).sin())]
-}
-
-fn vocab(tables: &mut Tables, rng: &mut SynthRng, cams: &[CameraSpec]) -> Vocab {
-    let lidar_sensor = rng.token();
-    tables.sensor.push(SensorRec {
-        token: lidar_sensor.clone(),
-        channel: "LIDAR_TOP".into(),
-        modality: "lidar".into(),
-    });
-    let camera_sensors = cams
-        .iter()
-        .map(|c| {
-            let t = rng.token();
-            tables.sensor.push(SensorRec {
-                token: t.clone(),
-                channel: c.channel.into(),
-                modality: "camera".into(),
-            });
-            t
-        })
-        .collect();
-    let category = ActorKind::ALL
-        .iter()
-        .map(|k| {
-            let t = rng.token();
-            tables.category.push(NamedRec {
-                token: t.clone(),
-                name: k.category().into(),
-                description: k.description().into(),
-            });
-            (*k, t)
-        })
-        .collect();
-    let mut attr = |name: &str, description: &str| {
-        let t = rng.token();
-        tables.attribute.push(NamedRec {
-            token: t.clone(),
-            name: name.into(),
-            description: description.into(),
-        });
-        t
-    };
-    let vehicle_moving = attr("vehicle.moving", "Vehicle is moving.");
-    let vehicle_stopped = attr(
-        "vehicle.stopped",
-        "Vehicle, with a driver/rider in/on it, is currently stationary but has an intent to move.",
-    );
-    let vehicle_parked = attr(
-        "vehicle.parked",
-        "Vehicle is stationary (usually for longer duration) with no immediate intent to move.",
-    );
-    let pedestrian_moving = attr("pedestrian.moving", "The human is moving.");
-    let pedestrian_standing = attr("pedestrian.standing", "The human is standing.");
-    for (token, level, description) in [
-        ("1", "v0-40", "visibility of whole object is between 0 and 40%"),
-        ("2", "v40-60", "visibility of whole object is between 40 and 60%"),
-        ("3", "v60-80", "visibility of whole object is between 60 and 80%"),
-        ("4", "v80-100", "visibility of whole object is between 80 and 100%"),
-    ] {
-        tables.visibility.push(VisibilityRec {
-            description: description.into(),
-            token: token.into(),
-            level: level.into(),
-        });
-    }
-    Vocab {
-        lidar_sensor,
-        camera_sensors,
-        category,
-        vehicle_moving,
-        vehicle_stopped,
-        vehicle_parked,
-        pedestrian_moving,
-        pedestrian_standing,
-    }
 }
 
 fn build_town(cfg: &GenerateConfig, t: usize, tables: &mut Tables, rng: &mut SynthRng) -> Result<TownData> {
@@ -594,141 +484,6 @@ fn push_sample_data(
     tables.sample_data.push(rec);
     *last = Some(tables.sample_data.len() - 1);
     tables.sample_data.len() - 1
-}
-
-/// The share of sample points on an object's box that the LiDAR can see.
-fn visible_fraction(
-    view: &SceneView<'_>,
-    origin: Vector,
-    object: u32,
-    st: &ActorState,
-    z: f64,
-    shape: &ActorShape,
-) -> f64 {
-    let f = V2::from_angle(st.yaw_rad);
-    let l = f.left();
-    let (hl, hw) = (shape.length_m * 0.45, shape.width_m * 0.45);
-    let mut targets = vec![(st.pos, 0.5)];
-    for (a, b) in [(1.0, 1.0), (1.0, -1.0), (-1.0, 1.0), (-1.0, -1.0)] {
-        targets.push((st.pos + f * (a * hl) + l * (b * hw), 0.5));
-    }
-    for (a, b) in [(1.0, 0.0), (-1.0, 0.0), (0.0, 1.0), (0.0, -1.0)] {
-        targets.push((st.pos + f * (a * hl) + l * (b * hw), 0.75));
-    }
-    let seen = targets
-        .iter()
-        .filter(|(p, hfrac)| {
-            let q = Vector::new(p.x as f32, p.y as f32, (z + shape.height_m * hfrac) as f32);
-            let d = q - origin;
-            let dist = d.length();
-            if dist < 1e-3 {
-                return true;
-            }
-            match view.cast(origin, d / dist, dist + 0.5) {
-                None => true,
-                Some(h) => h.object == object || h.range_m >= dist - 0.3,
-            }
-        })
-        .count();
-    seen as f64 / targets.len() as f64
-}
-
-/// Writes the annotations of one keyframe; returns the boxes in the ego frame (for the preview).
-#[allow(clippy::too_many_arguments)]
-fn annotate(
-    objects: &mut [SceneObject],
-    obj_states: &[(ActorState, f64)],
-    sweep: &Sweep,
-    view: &SceneView<'_>,
-    world_from_lidar: &Pose,
-    ego_state: &ActorState,
-    sample_token: &str,
-    vocab: &Vocab,
-    tables: &mut Tables,
-    tok: &mut SynthRng,
-) -> Vec<BoxInEgo> {
-    let mut counts = vec![0usize; objects.len()];
-    for &o in &sweep.objects {
-        if let Some(c) = counts.get_mut(o as usize) {
-            *c += 1;
-        }
-    }
-    let t = world_from_lidar.translation_m();
-    let origin = Vector::new(t[0] as f32, t[1] as f32, t[2] as f32);
-    let ego_bev = ego::world_from_ego(ego_state).to_bev();
-    let mut boxes = Vec::new();
-    for (oi, o) in objects.iter_mut().enumerate() {
-        let (st, z) = obj_states[oi];
-        if st.pos.dist(ego_state.pos) > ANNOTATION_RADIUS_M {
-            continue;
-        }
-        let vis = visible_fraction(view, origin, oi as u32, &st, z, &o.shape);
-        let visibility = match vis {
-            v if v < 0.4 => "1",
-            v if v < 0.6 => "2",
-            v if v < 0.8 => "3",
-            _ => "4",
-        };
-        let attribute = match (o.shape.kind.is_vehicle(), o.source, st.speed_mps > 0.3) {
-            (true, _, true) => &vocab.vehicle_moving,
-            (true, Source::Parked(_), false) => &vocab.vehicle_parked,
-            (true, _, false) => &vocab.vehicle_stopped,
-            (false, _, true) => &vocab.pedestrian_moving,
-            (false, _, false) => &vocab.pedestrian_standing,
-        };
-        let token = tok.token();
-        let instance = match o.instance {
-            Some(i) => i,
-            None => {
-                let category_token = vocab
-                    .category
-                    .iter()
-                    .find(|(k, _)| *k == o.shape.kind)
-                    .map(|(_, t)| t.clone())
-                    .unwrap_or_default();
-                tables.instance.push(InstanceRec {
-                    token: tok.token(),
-                    category_token,
-                    nbr_annotations: 0,
-                    first_annotation_token: token.clone(),
-                    last_annotation_token: String::new(),
-                });
-                o.instance = Some(tables.instance.len() - 1);
-                tables.instance.len() - 1
-            }
-        };
-        let mut rec = SampleAnnotationRec {
-            token: token.clone(),
-            sample_token: sample_token.to_string(),
-            instance_token: tables.instance[instance].token.clone(),
-            visibility_token: visibility.into(),
-            attribute_tokens: vec![attribute.clone()],
-            translation: [st.pos.x, st.pos.y, z + o.shape.height_m * 0.5].map(|v| (v * 1e6).round() / 1e6),
-            size: [o.shape.width_m, o.shape.length_m, o.shape.height_m].map(|v| (v * 1e4).round() / 1e4),
-            rotation: yaw_quaternion(st.yaw_rad),
-            prev: String::new(),
-            next: String::new(),
-            num_lidar_pts: counts[oi],
-            num_radar_pts: 0,
-        };
-        if let Some(prev) = o.last_annotation {
-            rec.prev = tables.sample_annotation[prev].token.clone();
-            tables.sample_annotation[prev].next = token.clone();
-        }
-        tables.sample_annotation.push(rec);
-        o.last_annotation = Some(tables.sample_annotation.len() - 1);
-        let inst = &mut tables.instance[instance];
-        inst.nbr_annotations += 1;
-        inst.last_annotation_token = token;
-        let (x, y) = ego_bev.world_to_ego(st.pos.x, st.pos.y);
-        boxes.push(BoxInEgo {
-            center: V2::new(x, y),
-            yaw_rad: st.yaw_rad - ego_bev.yaw_rad,
-            length_m: o.shape.length_m,
-            width_m: o.shape.width_m,
-        });
-    }
-    boxes
 }
 
 #[allow(clippy::too_many_arguments)]
