@@ -3,6 +3,7 @@
 use clap::{Parser, Subcommand};
 
 mod cmd_export;
+mod cmd_train;
 
 /// LiDAR-only semantic road maps (LiDAR2Map): export, inference and mapping.
 #[derive(Debug, Parser)]
@@ -18,12 +19,15 @@ pub struct Cli {
 pub enum Command {
     /// Export the student network to ONNX (FP32 and FP16).
     Export(cmd_export::ExportArgs),
+    /// Train the student with the camera teacher (or print a model summary with --summary).
+    Train(cmd_train::TrainArgs),
 }
 
 fn main() {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Export(args) => cmd_export::run(&args),
+        Command::Train(args) => cmd_train::run(&args),
     };
     if let Err(e) = result {
         eprintln!("lidar2map: error [{}]: {e}", e.code() as u32);

@@ -4,6 +4,7 @@
 //! - [`teacher`]: the camera+LiDAR teacher (Lift-Splat camera branch, PGF²M fusion);
 //! - [`distill`]: the tree filter and the losses (segmentation, feature and logit distillation);
 //! - [`data`]: nuScenes-layout and Argoverse 2 loaders, HDMapNet ground truth;
+//! - [`train`]: the training loop (presets, prepared-data cache, checkpoints, validation);
 //! - [`onnx`]: export to the ONNX contract of `lidar2map::model_meta`, FP16, verification.
 
 /// The Burn version this crate is built on, for dependants that need tensors or devices.
@@ -14,3 +15,4 @@ pub mod distill;
 pub mod model;
 pub mod onnx;
 pub mod teacher;
+pub mod train;

@@ -115,6 +115,22 @@ impl Fpd {
     }
 }
 
+impl crate::teacher::BevDecoder for Fpd {
+    /// The teacher's decoder is the student's BEV-FPD: the levels are its input, the stem and
+    /// every stage (the feature-distillation levels), the logits its head's.
+    ///
+    /// # Shapes
+    /// - `bev`: `[batch, channels_in, rows, cols]`
+    /// - output: levels `[batch, C_i, H_i, W_i]` (input first), logits `[batch, classes, rows, cols]`
+    fn decode(&self, bev: Tensor<4>) -> crate::teacher::DecoderOutput {
+        let out = self.forward(bev.clone());
+        let mut levels = Vec::with_capacity(out.levels.len() + 1);
+        levels.push(bev);
+        levels.extend(out.levels);
+        crate::teacher::DecoderOutput { levels, logits: out.logits }
+    }
+}
+
 /// Configuration of a [`Stage`] (two ResNet basic blocks).
 #[derive(Config, Debug)]
 pub struct StageConfig {

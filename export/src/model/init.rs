@@ -56,13 +56,19 @@ impl ModuleMapper for SeededInit {
                 ("running_var", _) => (0..count).map(|_| rng.uniform(0.5, 1.5)).collect(),
                 _ => (0..count).map(|_| rng.uniform(-0.1, 0.1)).collect(),
             };
-            Tensor::from_data(TensorData::new(values, dims), &tensor.device())
+            let fresh = Tensor::from_data(TensorData::new(values, dims), &tensor.device());
+            // Keep the parameter trainable on an autodiff device.
+            if tensor.is_require_grad() {
+                fresh.require_grad()
+            } else {
+                fresh
+            }
         })
     }
 }
 
-/// 64-bit FNV-1a hash.
-fn fnv1a(bytes: &[u8]) -> u64 {
+/// 64-bit FNV-1a hash of `bytes` (stable across runs and machines).
+pub fn fnv1a(bytes: &[u8]) -> u64 {
     bytes.iter().fold(0xcbf2_9ce4_8422_2325, |h, &b| (h ^ b as u64).wrapping_mul(0x0000_0100_0000_01b3))
 }
 

@@ -1,0 +1,170 @@
+//! `lidar2map train`: trains the student (with the camera teacher and distillation) on a
+//! nuScenes-layout dataset, or prints a model summary (`--summary`).
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use clap::Args;
+use lidar2map::{Error, Result};
+use lidar2map_export::train::summary::summarize;
+use lidar2map_export::train::{prepare_dataset, train, Distillation, RunOptions, TrainConfig, TRAIN_PRESETS};
+
+/// Arguments of `lidar2map train`.
+#[derive(Debug, Args)]
+pub struct TrainArgs {
+    /// Dataset root in the nuScenes layout (tables in <DATA>/<VERSION>/).
+    #[arg(long)]
+    pub data: Option<PathBuf>,
+    /// Table folder name; by default the only `v1.0-*` folder in <DATA>.
+    #[arg(long)]
+    pub version: Option<String>,
+    /// Training configuration JSON (as written beside every checkpoint).
+    #[arg(long, conflicts_with = "preset")]
+    pub config: Option<PathBuf>,
+    /// Training preset: cpu_demo, paper_map, vehicle_setting_1 or vehicle_setting_2.
+    #[arg(long)]
+    pub preset: Option<String>,
+    /// Distillation mode override: baseline, pgf2m_only, feature_kd, logit_kd or all.
+    #[arg(long)]
+    pub distillation: Option<String>,
+    /// Camera count override for the teacher (0..=6).
+    #[arg(long)]
+    pub cameras: Option<usize>,
+    /// BEV-FPD layer count override (1..=6).
+    #[arg(long)]
+    pub fpd_layers: Option<usize>,
+    /// Run folder (config, losses.csv, loss.png, miou.png, metrics.json, checkpoints/).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Continue from the newest checkpoint in <OUT>.
+    #[arg(long)]
+    pub resume: bool,
+    /// Budget in steps (overrides the configuration).
+    #[arg(long)]
+    pub steps: Option<usize>,
+    /// Validate and checkpoint every this many steps (overrides the configuration).
+    #[arg(long)]
+    pub val_every: Option<usize>,
+    /// Folder of the prepared-sample cache (default <OUT>/prepared).
+    #[arg(long)]
+    pub cache: Option<PathBuf>,
+    /// Print parameters and MACs per module and exit.
+    #[arg(long)]
+    pub summary: bool,
+}
+
+/// The configuration the arguments name, with their overrides applied.
+pub fn resolve_config(args: &TrainArgs) -> Result<TrainConfig> {
+    let mut config = match (&args.config, &args.preset) {
+        (Some(path), _) => TrainConfig::load_checked(path)?,
+        (None, Some(name)) => TrainConfig::preset(name)?,
+        (None, None) => {
+            return Err(Error::InvalidArgument(format!(
+                "train: pass --config FILE or --preset NAME ({})",
+                TRAIN_PRESETS.join(", ")
+            )))
+        }
+    };
+    if let Some(mode) = &args.distillation {
+        config.distillation = Distillation::parse(mode)?;
+    }
+    if let Some(n) = args.cameras {
+        config.teacher.num_cameras = n;
+    }
+    if let Some(n) = args.fpd_layers {
+        config.student.fpd_layers = n;
+    }
+    if let Some(n) = args.steps {
+        config.steps = n;
+        config.epochs = None;
+    }
+    if let Some(n) = args.val_every {
+        config.val_every = n;
+    }
+    config.validate()?;
+    Ok(config)
+}
+
+/// The table folder of a dataset: `version` or the only `v1.0-*` folder.
+pub fn find_version(data: &Path, version: Option<&str>) -> Result<String> {
+    if let Some(v) = version {
+        return Ok(v.to_string());
+    }
+    let entries = std::fs::read_dir(data).map_err(|e| Error::io(data, e))?;
+    let mut found: Vec<String> = entries
+        .filter_map(|e| e.ok())
+        .filter(|e| e.path().is_dir())
+        .map(|e| e.file_name().to_string_lossy().to_string())
+        .filter(|n| n.starts_with("v1.0-"))
+        .collect();
+    found.sort();
+    match found.as_slice() {
+        [one] => Ok(one.clone()),
+        _ => Err(Error::InvalidArgument(format!(
+            "dataset {}: expected exactly one v1.0-* table folder, found {found:?}; pass --version",
+            data.display()
+        ))),
+    }
+}
+
+fn print_summary(config: &TrainConfig) -> Result<()> {
+    let rows = summarize(config)?;
+    println!("{:<40} {:>14} {:>12}", "module", "parameters", "GMAC/frame");
+    let (mut params, mut macs, mut student_params, mut student_macs) = (0, 0, 0, 0);
+    for r in &rows {
+        println!("{:<40} {:>14} {:>12.2}", r.module, r.params, r.macs as f64 / 1e9);
+        params += r.params;
+        macs += r.macs;
+        if r.module.starts_with("student") {
+            student_params += r.params;
+            student_macs += r.macs;
+        }
+    }
+    println!("{:<40} {:>14} {:>12.2}", "student (exported)", student_params, student_macs as f64 / 1e9);
+    println!("{:<40} {:>14} {:>12.2}", "total (training)", params, macs as f64 / 1e9);
+    println!(
+        "grid {} x {} at {} m, {} FPD layers, {} cameras, distillation {}; point encoder MACs for {} points",
+        config.student.grid.rows(),
+        config.student.grid.cols(),
+        config.student.grid.resolution_m,
+        config.student.fpd_layers,
+        config.teacher.num_cameras,
+        config.distillation.name(),
+        config.sweeps.max_points
+    );
+    Ok(())
+}
+
+/// Runs `lidar2map train`.
+pub fn run(args: &TrainArgs) -> Result<()> {
+    let config = resolve_config(args)?;
+    if args.summary {
+        return print_summary(&config);
+    }
+    let (Some(data), Some(out)) = (&args.data, &args.out) else {
+        return Err(Error::InvalidArgument("train: --data DIR and --out RUN_DIR are required (or --summary)".into()));
+    };
+    let version = find_version(data, args.version.as_deref())?;
+    let cache = args.cache.clone().unwrap_or_else(|| out.join("prepared"));
+    let start = Instant::now();
+    let set = prepare_dataset(data, &version, &config, &cache)?;
+    println!(
+        "prepared {} training and {} validation keyframes in {:.1} s (cache {})",
+        set.train.len(),
+        set.val.len(),
+        start.elapsed().as_secs_f64(),
+        cache.display()
+    );
+    let start = Instant::now();
+    let options = RunOptions { run_dir: out.clone(), resume: args.resume, steps: args.steps, stop_after: None, progress: true };
+    let outcome = train(&config, &set, &options)?;
+    let last = outcome.state.validations.last();
+    println!(
+        "trained {} steps in {:.1} s; validation mIoU {}; checkpoint {}",
+        outcome.state.step,
+        start.elapsed().as_secs_f64(),
+        last.map(|v| format!("{:.1} % ({:?})", 100.0 * v.report.miou, v.report.iou)).unwrap_or_else(|| "n/a (no validation scene)".into()),
+        outcome.checkpoint.display()
+    );
+    Ok(())
+}

@@ -1,0 +1,350 @@
+//! The training configuration ([`TrainConfig`]), saved as JSON next to every checkpoint, and its
+//! presets.
+
+use std::path::Path;
+
+use burn::config::Config;
+use lidar2map::model_meta::SweepSpec;
+use lidar2map::{Error, Result};
+use serde::{Deserialize, Serialize};
+
+use crate::distill::losses::DistillLossConfig;
+use crate::model::fpd::FpdConfig;
+use crate::model::StudentConfig;
+use crate::teacher::{CameraLssConfig, FrustumConfig, ImageEncoderConfig, TeacherConfig};
+
+/// Which parts of the online distillation run (the paper's Tab. 6 ablation).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Distillation {
+    /// The student alone: no camera branch, no teacher.
+    Baseline,
+    /// The teacher (camera branch + PGF²M + its own decoder) trains beside the student with
+    /// its segmentation loss, but no distillation term reaches the student.
+    Pgf2mOnly,
+    /// Teacher + feature distillation.
+    FeatureKd,
+    /// Teacher + logit distillation.
+    LogitKd,
+    /// Teacher + feature and logit distillation (the full method).
+    All,
+}
+
+impl Distillation {
+    /// All modes, in the order of the paper's table.
+    pub const ALL: [Distillation; 5] =
+        [Self::Baseline, Self::Pgf2mOnly, Self::FeatureKd, Self::LogitKd, Self::All];
+
+    /// Whether a teacher is built and trained.
+    pub fn has_teacher(self) -> bool {
+        self != Self::Baseline
+    }
+
+    /// The name used in JSON and on the command line.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Baseline => "baseline",
+            Self::Pgf2mOnly => "pgf2m_only",
+            Self::FeatureKd => "feature_kd",
+            Self::LogitKd => "logit_kd",
+            Self::All => "all",
+        }
+    }
+
+    /// Parses [`Distillation::name`].
+    pub fn parse(name: &str) -> Result<Self> {
+        Self::ALL.into_iter().find(|d| d.name() == name).ok_or_else(|| {
+            Error::InvalidArgument(format!(
+                "distillation mode `{name}`: expected one of {}",
+                Self::ALL.map(|d| d.name()).join(", ")
+            ))
+        })
+    }
+}
+
+/// Adam with step decay and gradient clipping.
+#[derive(Config, Debug)]
+pub struct OptimConfig {
+    /// Initial learning rate (reference 1e-3).
+    #[config(default = 1e-3)]
+    pub learning_rate: f64,
+    /// L2 weight decay (reference 1e-7).
+    #[config(default = 1e-7)]
+    pub weight_decay: f32,
+    /// Gradient clipping: the L2 norm each parameter's gradient is clipped to (reference 5;
+    /// Burn clips per parameter tensor, the reference clips the global norm).
+    #[config(default = 5.0)]
+    pub grad_clip_norm: f32,
+    /// The learning rate is multiplied by this at the decay step (reference 0.1).
+    #[config(default = 0.1)]
+    pub decay_factor: f64,
+    /// Fraction of the budget after which the learning rate decays (reference epoch 20 of 30).
+    #[config(default = 0.6667)]
+    pub decay_at_fraction: f64,
+}
+
+impl OptimConfig {
+    /// The learning rate of step `step` (0-based) in a budget of `total_steps`.
+    pub fn learning_rate_at(&self, step: usize, total_steps: usize) -> f64 {
+        let decay_step = (self.decay_at_fraction * total_steps as f64).round() as usize;
+        if step >= decay_step {
+            self.learning_rate * self.decay_factor
+        } else {
+            self.learning_rate
+        }
+    }
+}
+
+/// Everything a training run is made of; written as `train.config.json` beside each checkpoint.
+#[derive(Config, Debug)]
+pub struct TrainConfig {
+    /// The student network (its grid is the grid of the pillars, labels and teacher).
+    pub student: StudentConfig,
+    /// The teacher (camera count, image size, depth bins); its decoder is a BEV-FPD of the
+    /// student's widths taking `camera.bev_channels` (or `lidar_channels`) channels.
+    pub teacher: TeacherConfig,
+    /// Which distillation parts run.
+    #[config(default = "Distillation::All")]
+    pub distillation: Distillation,
+    /// Loss weights (the mode zeroes the terms it disables).
+    pub loss: DistillLossConfig,
+    /// Optimiser and schedule.
+    #[config(default = "OptimConfig::new()")]
+    pub optim: OptimConfig,
+    /// Frames per step.
+    #[config(default = 2)]
+    pub batch_size: usize,
+    /// The budget in optimiser steps (used when `epochs` is not set).
+    #[config(default = 1000)]
+    pub steps: usize,
+    /// The budget in epochs over the training frames (overrides `steps` when set).
+    #[config(default = "None")]
+    pub epochs: Option<usize>,
+    /// Validate (and checkpoint) every this many steps, and at the end.
+    #[config(default = 100)]
+    pub val_every: usize,
+    /// Seed of the initial weights and of the frame order (reference 666).
+    #[config(default = 666)]
+    pub seed: u64,
+    /// LiDAR sweep accumulation (reference: 3 sweeps, 2.2 m, 81,920 points).
+    #[config(default = "SweepSpec::REFERENCE")]
+    pub sweeps: SweepSpec,
+    /// Fraction of scenes held out for validation when the dataset has no `splits.json`.
+    #[config(default = 0.2)]
+    pub val_fraction: f64,
+}
+
+/// Names accepted by [`TrainConfig::preset`].
+pub const TRAIN_PRESETS: [&str; 4] = ["cpu_demo", "paper_map", "vehicle_setting_1", "vehicle_setting_2"];
+
+/// The nuScenes camera channels in the order cameras are added (front, back, then the sides).
+pub const CAMERA_ORDER: [&str; 6] =
+    ["CAM_FRONT", "CAM_BACK", "CAM_FRONT_LEFT", "CAM_FRONT_RIGHT", "CAM_BACK_LEFT", "CAM_BACK_RIGHT"];
+
+impl TrainConfig {
+    /// A configuration around `student` with a teacher of `num_cameras` cameras whose camera
+    /// branch is `camera` (its BEV channels are set to the student's BEV-FPD input width).
+    pub fn around(student: StudentConfig, camera: CameraLssConfig, num_cameras: usize) -> Self {
+        let lidar_channels = student.widths.neck[1];
+        let camera = camera.with_bev_channels(lidar_channels);
+        let teacher = TeacherConfig::new(camera)
+            .with_lidar_channels(lidar_channels)
+            .with_num_cameras(num_cameras);
+        let loss = DistillLossConfig::new(student.classes.len());
+        TrainConfig::new(student, teacher, loss)
+    }
+
+    /// The paper's map setting: 6-layer map student, 2 cameras (front + back, the best of
+    /// Tab. 9) at 256 x 704, D = 118 depth bins over [1, 60) m, batch 2.
+    pub fn paper_map() -> Self {
+        let frustum = FrustumConfig::new(256, 704);
+        Self::around(StudentConfig::map_setting(), CameraLssConfig::new(frustum), 2)
+    }
+
+    /// Vehicle setting 1 (100 m x 50 m at 0.25 m), 3-layer FPD, 2 cameras.
+    pub fn vehicle_setting_1() -> Self {
+        let frustum = FrustumConfig::new(256, 704).with_depth_max_m(60.0);
+        Self::around(StudentConfig::vehicle_setting_1(), CameraLssConfig::new(frustum), 2)
+    }
+
+    /// Vehicle setting 2 (100 m x 100 m at 0.5 m), 3-layer FPD, 2 cameras.
+    pub fn vehicle_setting_2() -> Self {
+        let frustum = FrustumConfig::new(256, 704).with_depth_max_m(60.0);
+        Self::around(StudentConfig::vehicle_setting_2(), CameraLssConfig::new(frustum), 2)
+    }
+
+    /// The 2-core CPU demo: the `cpu_small` student (100 x 200 grid at 0.3 m), one front camera
+    /// at 64 x 176 (stride 8, 1 m depth bins over [1, 31) m), a light image encoder, batch 2,
+    /// 300 steps, validation every 50.
+    pub fn cpu_demo() -> Self {
+        let frustum = FrustumConfig::new(64, 176).with_depth_max_m(31.0).with_depth_step_m(1.0);
+        let camera = CameraLssConfig::new(frustum)
+            .with_encoder(ImageEncoderConfig::new().with_width(16).with_blocks_per_stage(1));
+        let mut config = Self::around(StudentConfig::cpu_small(), camera, 1).with_steps(300).with_val_every(50);
+        config.teacher.attention_reduction = 8;
+        config
+    }
+
+    /// A preset by name (see [`TRAIN_PRESETS`]).
+    pub fn preset(name: &str) -> Result<Self> {
+        match name {
+            "cpu_demo" => Ok(Self::cpu_demo()),
+            "paper_map" => Ok(Self::paper_map()),
+            "vehicle_setting_1" => Ok(Self::vehicle_setting_1()),
+            "vehicle_setting_2" => Ok(Self::vehicle_setting_2()),
+            other => Err(Error::InvalidArgument(format!(
+                "unknown training preset `{other}`: expected one of {}",
+                TRAIN_PRESETS.join(", ")
+            ))),
+        }
+    }
+
+    /// The camera channels the teacher uses (none for the baseline).
+    pub fn camera_channels(&self) -> Vec<&'static str> {
+        if !self.distillation.has_teacher() {
+            return Vec::new();
+        }
+        CAMERA_ORDER.iter().take(self.teacher.num_cameras).copied().collect()
+    }
+
+    /// The loss configuration with the terms the distillation mode disables set to zero.
+    pub fn effective_loss(&self) -> DistillLossConfig {
+        let mut loss = self.loss.clone();
+        let (fd, ld) = match self.distillation {
+            Distillation::Baseline | Distillation::Pgf2mOnly => (false, false),
+            Distillation::FeatureKd => (true, false),
+            Distillation::LogitKd => (false, true),
+            Distillation::All => (true, true),
+        };
+        if !fd {
+            loss.feature_kd_weight = 0.0;
+        }
+        if !ld {
+            loss.logit_kd_weight = 0.0;
+        }
+        loss
+    }
+
+    /// The teacher's decoder: a BEV-FPD of the student's widths and layers on the teacher's
+    /// fused feature.
+    pub fn teacher_decoder(&self) -> FpdConfig {
+        let s = &self.student;
+        let channels_in =
+            if self.teacher.num_cameras > 0 { self.teacher.camera.bev_channels } else { self.teacher.lidar_channels };
+        FpdConfig::new(
+            channels_in,
+            s.classes.len(),
+            s.grid.rows(),
+            s.grid.cols(),
+            s.widths.fpd_stages[..s.fpd_layers.min(s.widths.fpd_stages.len())].to_vec(),
+        )
+        .with_stem_channels(s.widths.fpd_stem)
+        .with_head_channels(s.widths.fpd_head)
+    }
+
+    /// Training steps of the budget for `train_frames` training frames.
+    pub fn total_steps(&self, train_frames: usize) -> usize {
+        match self.epochs {
+            Some(epochs) => (epochs * train_frames.div_ceil(self.batch_size.max(1))).max(1),
+            None => self.steps,
+        }
+    }
+
+    /// Checks the parts against each other.
+    pub fn validate(&self) -> Result<()> {
+        self.student.validate()?;
+        let bad = |field: &str, expected: &str, found: String| {
+            Err(Error::InvalidArgument(format!("train config {field}: expected {expected}, found {found}")))
+        };
+        let neck = self.student.widths.neck[1];
+        if self.teacher.lidar_channels != neck {
+            return bad("teacher.lidar_channels", &format!("{neck} (the student's neck width)"), self.teacher.lidar_channels.to_string());
+        }
+        if self.teacher.num_cameras > 0 && self.teacher.camera.bev_channels != neck {
+            return bad(
+                "teacher.camera.bev_channels",
+                &format!("{neck} (the student's neck width, for the feature distillation)"),
+                self.teacher.camera.bev_channels.to_string(),
+            );
+        }
+        if self.teacher.num_cameras > CAMERA_ORDER.len() {
+            return bad("teacher.num_cameras", "0..=6", self.teacher.num_cameras.to_string());
+        }
+        if self.loss.classes != self.student.classes.len() {
+            return bad("loss.classes", &self.student.classes.len().to_string(), self.loss.classes.to_string());
+        }
+        if self.batch_size == 0 {
+            return bad("batch_size", ">= 1", "0".into());
+        }
+        if self.epochs.is_none() && self.steps == 0 {
+            return bad("steps", ">= 1 (or set epochs)", "0".into());
+        }
+        if self.val_every == 0 {
+            return bad("val_every", ">= 1", "0".into());
+        }
+        if !(self.optim.learning_rate > 0.0 && self.optim.learning_rate.is_finite()) {
+            return bad("optim.learning_rate", "> 0", self.optim.learning_rate.to_string());
+        }
+        if !(0.0..1.0).contains(&self.val_fraction) {
+            return bad("val_fraction", "in [0, 1)", self.val_fraction.to_string());
+        }
+        Ok(())
+    }
+
+    /// Reads a configuration saved by [`TrainConfig::save_checked`] and validates it.
+    pub fn load_checked(path: &Path) -> Result<Self> {
+        let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+        let config: TrainConfig =
+            serde_json::from_str(&text).map_err(|e| Error::format(path, format!("training config JSON: {e}")))?;
+        config.validate()?;
+        Ok(config)
+    }
+
+    /// Writes the configuration as pretty JSON.
+    pub fn save_checked(&self, path: &Path) -> Result<()> {
+        let json = serde_json::to_string_pretty(self)
+            .map_err(|e| Error::Internal(format!("training config to JSON: {e}")))?;
+        crate::onnx::write_atomic(path, json.as_bytes())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn presets_validate_and_round_trip_through_json() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("train.config.json");
+        for name in TRAIN_PRESETS {
+            let config = TrainConfig::preset(name).unwrap();
+            config.validate().unwrap();
+            config.save_checked(&path).unwrap();
+            let back = TrainConfig::load_checked(&path).unwrap();
+            assert_eq!(serde_json::to_string(&back).unwrap(), serde_json::to_string(&config).unwrap(), "{name}");
+        }
+        let e = TrainConfig::preset("big").unwrap_err().to_string();
+        assert!(e.contains("big") && e.contains("cpu_demo"), "{e}");
+    }
+
+    #[test]
+    fn modes_switch_terms_and_bad_fields_are_named() {
+        let mut c = TrainConfig::cpu_demo();
+        c.distillation = Distillation::FeatureKd;
+        let l = c.effective_loss();
+        assert!(l.feature_kd_weight == 0.4 && l.logit_kd_weight == 0.0);
+        c.distillation = Distillation::Baseline;
+        assert!(c.camera_channels().is_empty());
+        c.distillation = Distillation::All;
+        assert_eq!(c.camera_channels(), vec!["CAM_FRONT"]);
+        assert_eq!(Distillation::parse("logit_kd").unwrap(), Distillation::LogitKd);
+        assert!(Distillation::parse("x").is_err());
+        c.teacher.camera.bev_channels = 7;
+        let e = c.validate().unwrap_err().to_string();
+        assert!(e.contains("bev_channels") && e.contains("found 7"), "{e}");
+        let o = OptimConfig::new();
+        assert_eq!(o.learning_rate_at(0, 30), 1e-3);
+        assert!((o.learning_rate_at(20, 30) - 1e-4).abs() < 1e-12);
+        assert_eq!(o.learning_rate_at(19, 30), 1e-3);
+    }
+}

@@ -1,0 +1,413 @@
+//! Prepared training samples: everything about a keyframe that does not change between epochs
+//! (accumulated and pillarized points, ground-truth labels, resized camera images, the camera
+//! frustum's BEV cells), computed once from a nuScenes-layout dataset and cached on disk.
+
+use std::io::Read;
+use std::path::{Path, PathBuf};
+
+use indicatif::{ProgressBar, ProgressStyle};
+use lidar2map::pillars::pillarize;
+use lidar2map::sweeps::{accumulate_sweeps, Sweep};
+use lidar2map::{Error, Result};
+use rayon::prelude::*;
+
+use crate::data::nuscenes::NuScenesDataset;
+use crate::data::rasterize::MapGeometry;
+use crate::data::sample::{FrameRecord, SampleOptions, TrainingSample};
+use crate::data::split::split_scenes;
+use crate::model::init::fnv1a;
+use crate::teacher::{CameraGeometry, SplatIndex};
+
+use super::config::TrainConfig;
+
+/// One keyframe ready for training.
+#[derive(Clone, Debug, PartialEq)]
+pub struct PreparedSample {
+    /// Scene name.
+    pub scene: String,
+    /// Sample token.
+    pub token: String,
+    /// Per-point features, row-major `[N, 15]` (the SDK's pillarization).
+    pub point_features: Vec<f32>,
+    /// Flat cell per point, `row * cols + col`, `[N]`.
+    pub cell_index: Vec<i64>,
+    /// Class per cell, row-major `[rows, cols]`.
+    pub labels: Vec<u8>,
+    /// Camera images resized to the frustum's input size, `[cameras, 3, H, W]` RGB, 0..=255
+    /// (empty without cameras).
+    pub images: Vec<u8>,
+    /// The BEV cell of every camera frustum point ([`SplatIndex::cell_of_point`]; empty
+    /// without cameras).
+    pub splat_cells: Vec<u32>,
+}
+
+impl PreparedSample {
+    /// Number of points.
+    pub fn num_points(&self) -> usize {
+        self.cell_index.len()
+    }
+}
+
+/// The shape every sample of a [`PreparedSet`] shares.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct SampleLayout {
+    /// Grid rows.
+    pub rows: usize,
+    /// Grid columns.
+    pub cols: usize,
+    /// Number of classes.
+    pub classes: usize,
+    /// Cameras per sample (0: no images).
+    pub cameras: usize,
+    /// Network input image `[height, width]`.
+    pub image_size: [usize; 2],
+    /// Depth bins of the frustum.
+    pub depth_bins: usize,
+    /// Image feature map `[h, w]`.
+    pub feature_size: [usize; 2],
+}
+
+impl SampleLayout {
+    /// The layout implied by a training configuration.
+    pub fn of(config: &TrainConfig) -> Result<Self> {
+        let frustum = &config.teacher.camera.frustum;
+        Ok(SampleLayout {
+            rows: config.student.grid.rows(),
+            cols: config.student.grid.cols(),
+            classes: config.student.classes.len(),
+            cameras: config.camera_channels().len(),
+            image_size: [frustum.image_height, frustum.image_width],
+            depth_bins: frustum.depth_bins()?,
+            feature_size: frustum.feature_size()?,
+        })
+    }
+
+    /// Checks one sample against the layout.
+    pub fn check(&self, s: &PreparedSample) -> Result<()> {
+        let cells = self.rows * self.cols;
+        let image_len = self.cameras * 3 * self.image_size[0] * self.image_size[1];
+        let splat_len = self.cameras * self.depth_bins * self.feature_size[0] * self.feature_size[1];
+        let problem = if s.point_features.len() != s.cell_index.len() * 15 {
+            Some(format!("{} features for {} points", s.point_features.len(), s.cell_index.len()))
+        } else if s.cell_index.is_empty() {
+            Some("no points".to_string())
+        } else if s.cell_index.iter().any(|&c| !(0..cells as i64).contains(&c)) {
+            Some(format!("a cell index outside 0..{cells}"))
+        } else if s.labels.len() != cells {
+            Some(format!("{} labels, expected {cells}", s.labels.len()))
+        } else if s.labels.iter().any(|&l| l as usize >= self.classes) {
+            Some(format!("a label >= {} classes", self.classes))
+        } else if s.images.len() != image_len {
+            Some(format!("{} image bytes, expected {image_len}", s.images.len()))
+        } else if s.splat_cells.len() != splat_len {
+            Some(format!("{} frustum cells, expected {splat_len}", s.splat_cells.len()))
+        } else {
+            None
+        };
+        match problem {
+            Some(p) => Err(Error::InvalidArgument(format!("prepared sample {} (scene {}): {p}", s.token, s.scene))),
+            None => Ok(()),
+        }
+    }
+
+    /// The sample's camera frustum index on `device`.
+    pub fn splat_index(&self, s: &PreparedSample, device: &burn::tensor::Device) -> SplatIndex {
+        let as_i64: Vec<i64> = s.splat_cells.iter().map(|&c| c as i64).collect();
+        let n = as_i64.len();
+        SplatIndex {
+            num_cameras: self.cameras,
+            depth_bins: self.depth_bins,
+            feature_size: self.feature_size,
+            rows: self.rows,
+            cols: self.cols,
+            cell_of_point: s.splat_cells.clone(),
+            index: burn::tensor::Tensor::from_data(burn::tensor::TensorData::new(as_i64, [n]), device),
+        }
+    }
+}
+
+/// Training and validation samples of a dataset.
+#[derive(Clone, Debug)]
+pub struct PreparedSet {
+    /// What every sample looks like.
+    pub layout: SampleLayout,
+    /// Training keyframes.
+    pub train: Vec<PreparedSample>,
+    /// Validation keyframes (held-out scenes).
+    pub val: Vec<PreparedSample>,
+}
+
+const MAGIC: &[u8; 8] = b"L2MPREP1";
+
+/// Writes a sample in the cache format (little-endian, length-prefixed fields).
+pub fn write_sample(path: &Path, s: &PreparedSample) -> Result<()> {
+    let mut buf: Vec<u8> = Vec::with_capacity(16 + s.point_features.len() * 4 + s.cell_index.len() * 8);
+    buf.extend_from_slice(MAGIC);
+    for text in [&s.scene, &s.token] {
+        buf.extend_from_slice(&(text.len() as u64).to_le_bytes());
+        buf.extend_from_slice(text.as_bytes());
+    }
+    buf.extend_from_slice(&(s.point_features.len() as u64).to_le_bytes());
+    s.point_features.iter().for_each(|v| buf.extend_from_slice(&v.to_le_bytes()));
+    buf.extend_from_slice(&(s.cell_index.len() as u64).to_le_bytes());
+    s.cell_index.iter().for_each(|v| buf.extend_from_slice(&v.to_le_bytes()));
+    for bytes in [&s.labels, &s.images] {
+        buf.extend_from_slice(&(bytes.len() as u64).to_le_bytes());
+        buf.extend_from_slice(bytes);
+    }
+    buf.extend_from_slice(&(s.splat_cells.len() as u64).to_le_bytes());
+    s.splat_cells.iter().for_each(|v| buf.extend_from_slice(&v.to_le_bytes()));
+    crate::onnx::write_atomic(path, &buf)
+}
+
+struct Reader<'a> {
+    bytes: &'a [u8],
+    at: usize,
+    path: &'a Path,
+}
+
+impl Reader<'_> {
+    fn take(&mut self, n: usize, what: &str) -> Result<&[u8]> {
+        let end = self.at.checked_add(n).filter(|&e| e <= self.bytes.len()).ok_or_else(|| {
+            Error::format(self.path, format!("prepared sample: truncated in {what} (need {n} bytes at {})", self.at))
+        })?;
+        let out = &self.bytes[self.at..end];
+        self.at = end;
+        Ok(out)
+    }
+
+    fn len(&mut self, what: &str, elem: usize) -> Result<usize> {
+        let raw = self.take(8, what)?;
+        let n = u64::from_le_bytes(raw.try_into().map_err(|_| Error::Internal("8-byte slice".into()))?) as usize;
+        if n.saturating_mul(elem) > self.bytes.len() {
+            return Err(Error::format(self.path, format!("prepared sample: {what} length {n} exceeds the file")));
+        }
+        Ok(n)
+    }
+
+    fn vec<T, const N: usize>(&mut self, what: &str, f: fn([u8; N]) -> T) -> Result<Vec<T>> {
+        let n = self.len(what, N)?;
+        let raw = self.take(n * N, what)?;
+        Ok(raw.chunks_exact(N).map(|c| f(c.try_into().unwrap_or([0; N]))).collect())
+    }
+
+    fn text(&mut self, what: &str) -> Result<String> {
+        let bytes = self.vec::<u8, 1>(what, |b| b[0])?;
+        String::from_utf8(bytes).map_err(|_| Error::format(self.path, format!("prepared sample: {what} is not UTF-8")))
+    }
+}
+
+/// Reads a sample written by [`write_sample`].
+pub fn read_sample(path: &Path) -> Result<PreparedSample> {
+    let mut bytes = Vec::new();
+    std::fs::File::open(path)
+        .and_then(|mut f| f.read_to_end(&mut bytes))
+        .map_err(|e| Error::io(path, e))?;
+    let mut r = Reader { bytes: &bytes, at: 0, path };
+    if r.take(MAGIC.len(), "magic")? != MAGIC {
+        return Err(Error::format(path, "prepared sample: bad magic (expected L2MPREP1)"));
+    }
+    let scene = r.text("scene")?;
+    let token = r.text("token")?;
+    let point_features = r.vec("point features", f32::from_le_bytes)?;
+    let cell_index = r.vec("cell index", i64::from_le_bytes)?;
+    let labels = r.vec::<u8, 1>("labels", |b| b[0])?;
+    let images = r.vec::<u8, 1>("images", |b| b[0])?;
+    let splat_cells = r.vec("frustum cells", u32::from_le_bytes)?;
+    if r.at != bytes.len() {
+        return Err(Error::format(path, format!("prepared sample: {} trailing bytes", bytes.len() - r.at)));
+    }
+    Ok(PreparedSample { scene, token, point_features, cell_index, labels, images, splat_cells })
+}
+
+/// The part of the configuration a prepared sample depends on, as a short hex key (the cache
+/// folder's name).
+pub fn cache_key(config: &TrainConfig, version: &str) -> String {
+    let parts = serde_json::json!({
+        "format": String::from_utf8_lossy(MAGIC),
+        "version": version,
+        "grid": config.student.grid,
+        "classes": config.student.classes,
+        "sweeps": config.sweeps,
+        "cameras": config.camera_channels(),
+        "frustum": config.teacher.camera.frustum,
+    });
+    format!("{:016x}", fnv1a(parts.to_string().as_bytes()))
+}
+
+/// Prepares one keyframe: accumulates its sweeps into the keyframe's ego frame, pillarizes
+/// them on the student's grid, rasterises the ground truth, resizes the camera images and
+/// computes their frustum cells.
+pub fn prepare_frame(
+    frame: &FrameRecord,
+    map: Option<&MapGeometry>,
+    config: &TrainConfig,
+    layout: &SampleLayout,
+) -> Result<PreparedSample> {
+    let grid = config.student.grid;
+    let vehicles = config.student.classes.len() == 2;
+    let opts = SampleOptions {
+        load_points: true,
+        map_grid: (!vehicles).then_some(grid),
+        vehicle_grid: vehicles.then_some(grid),
+        ..SampleOptions::default()
+    };
+    let sample = TrainingSample::load(frame, map, &opts)?;
+    let sweeps: Vec<Sweep<'_>> = sample
+        .sweeps
+        .iter()
+        .map(|s| Sweep {
+            points_in_sensor: &s.points_in_sensor.points,
+            ego_from_sensor: s.ego_from_sensor,
+            world_from_ego: s.world_from_ego,
+            timestamp_s: s.timestamp_s,
+        })
+        .collect();
+    let accumulated = accumulate_sweeps(&sweeps, &config.sweeps)?;
+    let pillars = pillarize(&accumulated.points_in_ego, &grid)?;
+    let labels = match (sample.map, sample.vehicles) {
+        (Some(map), _) => map.labels,
+        (None, Some(v)) => v,
+        (None, None) => return Err(Error::Internal("no ground truth rasterised".into())),
+    };
+    let (images, splat_cells) = camera_inputs(frame, config, layout)?;
+    Ok(PreparedSample {
+        scene: frame.scene.clone(),
+        token: frame.token.clone(),
+        point_features: pillars.features,
+        cell_index: pillars.cell_index,
+        labels,
+        images,
+        splat_cells,
+    })
+}
+
+fn camera_inputs(frame: &FrameRecord, config: &TrainConfig, layout: &SampleLayout) -> Result<(Vec<u8>, Vec<u32>)> {
+    let channels = config.camera_channels();
+    if channels.is_empty() {
+        return Ok((Vec::new(), Vec::new()));
+    }
+    let [h, w] = layout.image_size;
+    let mut images = Vec::with_capacity(channels.len() * 3 * h * w);
+    let mut geometry = Vec::with_capacity(channels.len());
+    for channel in &channels {
+        let camera = frame.cameras.iter().find(|c| c.channel == *channel).ok_or_else(|| {
+            Error::InvalidArgument(format!(
+                "frame {} of scene {}: camera {channel} missing (has {:?}); use fewer cameras in the teacher config",
+                frame.token,
+                frame.scene,
+                frame.cameras.iter().map(|c| c.channel.as_str()).collect::<Vec<_>>()
+            ))
+        })?;
+        let decoded = image::open(&camera.path)
+            .map_err(|e| Error::format(&camera.path, format!("camera image: {e}")))?
+            .to_rgb8();
+        let (src_w, src_h) = decoded.dimensions();
+        let resized = image::imageops::resize(&decoded, w as u32, h as u32, image::imageops::FilterType::Triangle);
+        for c in 0..3 {
+            images.extend(resized.pixels().map(|p| p.0[c]));
+        }
+        let ego_from_camera = camera.keyframe_ego_from_camera(&frame.world_from_ego);
+        let full = CameraGeometry::new(camera.intrinsics, ego_from_camera)?;
+        geometry.push(full.resized(w as f64 / src_w.max(1) as f64, h as f64 / src_h.max(1) as f64));
+    }
+    let index = SplatIndex::new(&geometry, &config.teacher.camera.frustum, &config.student.grid, &burn::tensor::Device::flex())?;
+    Ok((images, index.cell_of_point))
+}
+
+fn bar(len: u64, what: &str) -> ProgressBar {
+    ProgressBar::new(len).with_style(
+        ProgressStyle::with_template(&format!("{what} {{bar:30}} {{pos}}/{{len}} [{{elapsed}} < {{eta}}] {{msg}}"))
+            .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    )
+}
+
+/// Prepares (or reads from `cache_dir/<cache_key>/`) every keyframe of `<dataroot>/<version>`,
+/// split into training and validation scenes by [`split_scenes`]. Shows a progress bar.
+pub fn prepare_dataset(dataroot: &Path, version: &str, config: &TrainConfig, cache_dir: &Path) -> Result<PreparedSet> {
+    config.validate()?;
+    let layout = SampleLayout::of(config)?;
+    let dataset = NuScenesDataset::open(dataroot, version)?;
+    let scenes = dataset.scene_names();
+    let split = split_scenes(dataroot, &scenes, config.val_fraction)?;
+    if split.train.is_empty() {
+        return Err(Error::InvalidArgument(format!(
+            "dataset {}: no training scene after the split ({} scenes)",
+            dataroot.display(),
+            scenes.len()
+        )));
+    }
+    let dir = cache_dir.join(cache_key(config, version));
+    std::fs::create_dir_all(&dir).map_err(|e| Error::io(&dir, e))?;
+    let mut jobs: Vec<(bool, FrameRecord)> = Vec::new();
+    for (is_val, names) in [(false, &split.train), (true, &split.val)] {
+        for scene in names.iter() {
+            for frame in dataset.scene_frames(scene)? {
+                jobs.push((is_val, frame));
+            }
+        }
+    }
+    let mut maps: std::collections::HashMap<String, MapGeometry> = std::collections::HashMap::new();
+    if config.student.classes.len() != 2 {
+        for (_, frame) in &jobs {
+            if !maps.contains_key(&frame.location) {
+                maps.insert(frame.location.clone(), dataset.map_geometry(&frame.location)?);
+            }
+        }
+    }
+    let progress = bar(jobs.len() as u64, "preparing frames");
+    let results: Vec<Result<(bool, PreparedSample)>> = jobs
+        .par_iter()
+        .map(|(is_val, frame)| {
+            let path: PathBuf = dir.join(format!("{}.bin", sanitize(&frame.token)));
+            let sample = match read_sample(&path) {
+                Ok(s) if s.token == frame.token && layout.check(&s).is_ok() => s,
+                _ => {
+                    let s = prepare_frame(frame, maps.get(&frame.location), config, &layout)?;
+                    write_sample(&path, &s)?;
+                    s
+                }
+            };
+            progress.inc(1);
+            Ok((*is_val, sample))
+        })
+        .collect();
+    progress.finish_and_clear();
+    let mut set = PreparedSet { layout, train: Vec::new(), val: Vec::new() };
+    for r in results {
+        let (is_val, sample) = r?;
+        set.layout.check(&sample)?;
+        if is_val { set.val.push(sample) } else { set.train.push(sample) }
+    }
+    Ok(set)
+}
+
+fn sanitize(token: &str) -> String {
+    token.chars().map(|c| if c.is_ascii_alphanumeric() || c == '-' || c == '_' { c } else { '_' }).collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn sample_file_round_trip_and_truncation_error() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("s.bin");
+        let s = PreparedSample {
+            scene: "scene-1".into(),
+            token: "tok".into(),
+            point_features: (0..30).map(|i| i as f32 * 0.5).collect(),
+            cell_index: vec![3, 7],
+            labels: vec![0, 1, 2, 3],
+            images: vec![9; 6],
+            splat_cells: vec![1, 2, 3],
+        };
+        write_sample(&path, &s).unwrap();
+        assert_eq!(read_sample(&path).unwrap(), s);
+        let bytes = std::fs::read(&path).unwrap();
+        std::fs::write(&path, &bytes[..bytes.len() - 3]).unwrap();
+        let e = read_sample(&path).unwrap_err().to_string();
+        assert!(e.contains("s.bin") && e.contains("truncated"), "{e}");
+    }
+}

@@ -1,0 +1,26 @@
+//! Training of the student with the camera + LiDAR teacher and online distillation.
+//!
+//! - [`config`]: [`TrainConfig`] (student, teacher, distillation mode, loss weights, optimiser,
+//!   budget) and its presets;
+//! - [`dataset`]: keyframes prepared once (sweeps accumulated and pillarized, labels, camera
+//!   images and frustum cells) and cached on disk;
+//! - [`step`]: the trained modules, batches and one optimisation step;
+//! - [`validate`]: mIoU with the SDK's reference accumulator;
+//! - [`checkpoint`]: model, optimiser and loop state on disk, resume;
+//! - [`plot`]: loss and mIoU curves as PNG;
+//! - [`run`]: the training loop;
+//! - [`summary`]: parameters and MACs per module.
+
+pub mod checkpoint;
+pub mod config;
+pub mod dataset;
+pub mod plot;
+pub mod run;
+pub mod step;
+pub mod summary;
+pub mod validate;
+
+pub use config::{Distillation, OptimConfig, TrainConfig, TRAIN_PRESETS};
+pub use dataset::{prepare_dataset, PreparedSample, PreparedSet, SampleLayout};
+pub use run::{train, RunOptions, RunOutcome};
+pub use step::TrainModel;

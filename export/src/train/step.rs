@@ -1,0 +1,173 @@
+//! One optimisation step: the trained modules, a batch on the device, forward of the student
+//! (and teacher), the distillation loss, backward and the Adam update.
+
+use burn::module::Module;
+use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
+use burn::prelude::*;
+use burn::tensor::DType;
+use lidar2map::{Error, Result};
+
+use crate::distill::losses::{BranchOutput, DistillLoss, LossTerms};
+use crate::model::fpd::Fpd;
+use crate::model::init::reinit_deterministic;
+use crate::model::Student;
+use crate::teacher::{SplatIndex, Teacher};
+
+use super::config::TrainConfig;
+use super::dataset::{PreparedSample, SampleLayout};
+
+/// Everything that trains: the student and, unless the baseline, the teacher.
+#[derive(Module, Debug)]
+pub struct TrainModel {
+    /// The LiDAR-only student (exported to ONNX).
+    pub student: Student,
+    /// The camera + LiDAR teacher (training only).
+    pub teacher: Option<Teacher<Fpd>>,
+}
+
+impl TrainModel {
+    /// Builds the modules of `config` on `device`, initialised deterministically from the
+    /// config's seed.
+    pub fn init(config: &TrainConfig, device: &Device) -> Result<Self> {
+        config.validate()?;
+        let student = config.student.init(device)?;
+        let teacher = if config.distillation.has_teacher() {
+            Some(config.teacher.init(config.teacher_decoder().init(device), device)?)
+        } else {
+            None
+        };
+        Ok(reinit_deterministic(TrainModel { student, teacher }, config.seed))
+    }
+}
+
+/// The Adam optimiser of `config` (weight decay, per-parameter gradient-norm clipping).
+pub fn optimizer(config: &TrainConfig) -> ModuleOptimizer {
+    AdamConfig::new()
+        .with_weight_decay(Some(burn::optim::decay::WeightDecayConfig::new(config.optim.weight_decay)))
+        .with_grad_clipping(Some(burn::optim::grad_clipping::GradientClippingConfig::Norm(config.optim.grad_clip_norm)))
+        .init()
+}
+
+/// A batch of prepared samples on the device.
+#[derive(Debug, Clone)]
+pub struct Batch {
+    /// Number of frames.
+    pub size: usize,
+    /// `[N, 15]`, every frame's points concatenated.
+    pub point_features: Tensor<2>,
+    /// `[N, 1]`, `frame * rows * cols + row * cols + col`.
+    pub cell_index: Tensor<2, Int>,
+    /// `[B, rows, cols]` class indices.
+    pub labels: Tensor<3, Int>,
+    /// `[B, cameras, 3, H, W]`, normalised, or none without cameras.
+    pub images: Option<Tensor<5>>,
+    /// One frustum index per frame (empty without cameras).
+    pub splat: Vec<SplatIndex>,
+}
+
+impl Batch {
+    /// Stacks `samples` (checked against `layout`) on `device`. Images are scaled to
+    /// `(v / 255 - 0.5) / 0.25`.
+    pub fn new(samples: &[&PreparedSample], layout: &SampleLayout, device: &Device) -> Result<Self> {
+        if samples.is_empty() {
+            return Err(Error::InvalidArgument("batch: no sample".into()));
+        }
+        let cells = layout.rows * layout.cols;
+        let (mut features, mut index, mut labels, mut images) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+        for (b, s) in samples.iter().enumerate() {
+            layout.check(s)?;
+            features.extend_from_slice(&s.point_features);
+            index.extend(s.cell_index.iter().map(|&c| c + (b * cells) as i64));
+            labels.extend(s.labels.iter().map(|&l| l as i64));
+            images.extend(s.images.iter().map(|&v| (v as f32 / 255.0 - 0.5) / 0.25));
+        }
+        let n = index.len();
+        let b = samples.len();
+        let [h, w] = layout.image_size;
+        let images = (layout.cameras > 0).then(|| {
+            Tensor::<5>::from_data(TensorData::new(images, [b, layout.cameras, 3, h, w]), device)
+        });
+        let splat = if layout.cameras > 0 {
+            samples.iter().map(|s| layout.splat_index(s, device)).collect()
+        } else {
+            Vec::new()
+        };
+        Ok(Batch {
+            size: b,
+            point_features: Tensor::from_data(TensorData::new(features, [n, 15]), device),
+            cell_index: Tensor::from_data(TensorData::new(index, [n, 1]), (device, DType::I64)),
+            labels: Tensor::from_data(TensorData::new(labels, [b, layout.rows, layout.cols]), (device, DType::I64)),
+            images,
+            splat,
+        })
+    }
+}
+
+/// The loss terms of one step read back to the host (unweighted; `None` where not computed).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct StepLosses {
+    /// The weighted total.
+    pub total: f32,
+    /// Student segmentation (CE + Lovász).
+    pub student_seg: f32,
+    /// Teacher segmentation.
+    pub teacher_seg: Option<f32>,
+    /// Feature distillation.
+    pub feature_kd: Option<f32>,
+    /// Logit distillation.
+    pub logit_kd: Option<f32>,
+}
+
+impl StepLosses {
+    fn read(terms: &LossTerms) -> Self {
+        let host = |t: &Tensor<1>| t.clone().into_scalar::<f32>();
+        StepLosses {
+            total: host(&terms.total),
+            student_seg: host(&terms.student_seg),
+            teacher_seg: terms.teacher_seg.as_ref().map(host),
+            feature_kd: terms.feature_kd.as_ref().map(host),
+            logit_kd: terms.logit_kd.as_ref().map(host),
+        }
+    }
+}
+
+/// The forward pass of both branches and the loss.
+///
+/// The feature-distillation levels are the BEV-FPD input, stem and stages of each branch,
+/// resized to the layer3 resolution (the last stage's with fewer than 3 layers).
+pub fn forward_loss(model: &TrainModel, batch: &Batch, loss: &DistillLoss) -> Result<LossTerms> {
+    let s = model.student.forward_with_features(batch.point_features.clone(), batch.cell_index.clone(), batch.size);
+    let mut student_levels = Vec::with_capacity(s.fpd_levels.len() + 1);
+    student_levels.push(s.fpd_input.clone());
+    student_levels.extend(s.fpd_levels);
+    let kd_level = student_levels.len().saturating_sub(1).min(4);
+    let kd_size = student_levels.get(kd_level).map(|t| [t.dims()[2], t.dims()[3]]).unwrap_or([1, 1]);
+    let student = BranchOutput { logits: s.logits, levels: student_levels };
+    let teacher = match &model.teacher {
+        Some(t) => {
+            let out = t.forward(s.fpd_input, batch.images.clone(), &batch.splat)?;
+            Some(BranchOutput { logits: out.decoded.logits, levels: out.decoded.levels })
+        }
+        None => None,
+    };
+    loss.forward(&student, teacher.as_ref(), &batch.labels, Some(s.pillar_bev), kd_size)
+}
+
+/// One optimisation step at learning rate `lr`: returns the updated model and the losses.
+/// Errors (before any update) when a loss is not finite.
+pub fn train_step(
+    model: TrainModel,
+    optim: &mut ModuleOptimizer,
+    batch: &Batch,
+    loss: &DistillLoss,
+    lr: f64,
+) -> Result<(TrainModel, StepLosses)> {
+    let terms = forward_loss(&model, batch, loss)?;
+    let losses = StepLosses::read(&terms);
+    if !losses.total.is_finite() {
+        return Err(Error::Internal(format!("training loss is not finite: {losses:?}")));
+    }
+    let grads = terms.total.backward();
+    let grads = GradientsParams::from_grads(grads, &model);
+    Ok((optim.step(lr, model, grads), losses))
+}

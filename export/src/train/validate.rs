@@ -1,0 +1,56 @@
+//! Validation: the student's argmax labels against the ground truth over the whole
+//! validation set, with the SDK's reference [`IouAccumulator`].
+
+use burn::module::Module;
+use burn::prelude::*;
+use lidar2map::metrics::{IouAccumulator, IouReport};
+use lidar2map::{Error, Result};
+use serde::{Deserialize, Serialize};
+
+use crate::model::Student;
+
+use super::dataset::{PreparedSample, SampleLayout};
+use super::step::Batch;
+
+/// Validation result at one step.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ValidationMetrics {
+    /// The training step after which it was measured.
+    pub step: usize,
+    /// Class names, background first.
+    pub classes: Vec<String>,
+    /// Per-class IoU, mIoU over the foreground classes, frames.
+    pub report: IouReport,
+}
+
+/// Argmax class per cell of logits.
+///
+/// # Shapes
+/// - `logits`: `[B, K, H, W]`
+/// - output: `B` rasters of `H * W` class indices, row-major
+pub fn argmax_labels(logits: Tensor<4>) -> Result<Vec<Vec<u8>>> {
+    let [b, _, h, w] = logits.dims();
+    let idx = logits
+        .argmax(1)
+        .into_data()
+        .try_into_vec_as::<i64>()
+        .map_err(|e| Error::Internal(format!("reading argmax: {e:?}")))?;
+    Ok(idx.chunks(h * w).take(b).map(|c| c.iter().map(|&v| v.clamp(0, 255) as u8).collect()).collect())
+}
+
+/// Accumulates the student's IoU over `samples` (one frame at a time, in evaluation mode).
+pub fn evaluate(student: &Student, samples: &[PreparedSample], layout: &SampleLayout, device: &Device) -> Result<IouReport> {
+    let student = student.valid();
+    let inner = device.clone().inner();
+    let mut acc = IouAccumulator::new(layout.classes);
+    let no_camera = SampleLayout { cameras: 0, ..layout.clone() };
+    for s in samples {
+        let plain = PreparedSample { images: Vec::new(), splat_cells: Vec::new(), ..s.clone() };
+        let batch = Batch::new(&[&plain], &no_camera, &inner)?;
+        let out = student.forward_with_features(batch.point_features, batch.cell_index, 1);
+        for predicted in argmax_labels(out.logits)? {
+            acc.add(&predicted, &s.labels, None)?;
+        }
+    }
+    Ok(acc.report())
+}

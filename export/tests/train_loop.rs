@@ -1,0 +1,175 @@
+//! The training loop on a tiny generated dataset (a 16 x 32 grid, a one-camera teacher, the
+//! full distillation): the loss decreases, the run writes its CSV, plots, metrics and
+//! checkpoints, and an interrupted run resumed from its checkpoint ends in exactly the state
+//! of an uninterrupted one.
+
+use lidar2map::pillars::pillarize;
+use lidar2map::points::Point;
+use lidar2map::pose::Pose;
+use lidar2map::GridSpec;
+use lidar2map_export::burn::prelude::Device;
+use lidar2map_export::model::init::SplitMix64;
+use lidar2map_export::model::{StudentConfig, StudentWidths};
+use lidar2map_export::teacher::{CameraGeometry, CameraLssConfig, FrustumConfig, ImageEncoderConfig, SplatIndex};
+use lidar2map_export::train::checkpoint::load_student;
+use lidar2map_export::train::{train, Distillation, PreparedSample, PreparedSet, RunOptions, SampleLayout, TrainConfig};
+
+fn grid() -> GridSpec {
+    GridSpec { x_min_m: -8.0, x_max_m: 8.0, y_min_m: -4.0, y_max_m: 4.0, z_min_m: -5.0, z_max_m: 5.0, resolution_m: 0.5 }
+}
+
+fn config() -> TrainConfig {
+    let widths = StudentWidths {
+        point: 8,
+        blocks: [8, 16, 16],
+        neck: [16, 16],
+        fpd_stem: 8,
+        fpd_stages: [8, 16, 16, 16, 16, 16],
+        fpd_head: [16, 8],
+    };
+    let student = StudentConfig::new(grid(), lidar2map::model_meta::map_classes(), 2, widths);
+    let frustum = FrustumConfig::new(16, 32).with_depth_max_m(9.0).with_depth_step_m(1.0);
+    let camera = CameraLssConfig::new(frustum).with_encoder(ImageEncoderConfig::new().with_width(4).with_blocks_per_stage(1));
+    let mut c = TrainConfig::around(student, camera, 1).with_batch_size(2).with_steps(24).with_val_every(12);
+    c.teacher.attention_reduction = 4;
+    c.optim.learning_rate = 3e-3;
+    c.distillation = Distillation::All;
+    c
+}
+
+fn front_camera() -> CameraGeometry {
+    let ego_from_camera =
+        Pose::from_matrix_row_major(&[[0.0, 0.0, 1.0, 0.0], [-1.0, 0.0, 0.0, 0.0], [0.0, -1.0, 0.0, 1.5], [0.0, 0.0, 0.0, 1.0]])
+            .unwrap();
+    CameraGeometry::new([[16.0, 0.0, 15.5], [0.0, 16.0, 7.5], [0.0, 0.0, 1.0]], ego_from_camera).unwrap()
+}
+
+/// A road along x: boundaries at |y| = 3 m (raised curb points), a divider at `divider_y`
+/// (bright points), a crossing of bright points over x in [cross_x, cross_x + 2).
+fn frame(k: usize, config: &TrainConfig, layout: &SampleLayout) -> PreparedSample {
+    let g = grid();
+    let (rows, cols) = (g.rows(), g.cols());
+    let divider_y = -1.0 + 0.5 * (k % 5) as f32;
+    let cross_x = -6.0 + 2.0 * (k % 6) as f32;
+    let mut labels = vec![0u8; rows * cols];
+    let mut points = Vec::new();
+    let mut rng = SplitMix64::new(k as u64);
+    for r in 0..rows {
+        for c in 0..cols {
+            let (x, y) = g.cell_centre_m(r, c);
+            let class = if (y.abs() - 3.0).abs() < 0.3 {
+                3
+            } else if (cross_x..cross_x + 2.0).contains(&x) && y.abs() < 2.8 {
+                2
+            } else if (y - divider_y).abs() < 0.3 {
+                1
+            } else {
+                0
+            };
+            labels[r * cols + c] = class;
+            for _ in 0..3 {
+                let jx = (rng.unit() as f32 - 0.5) * 0.45;
+                let jy = (rng.unit() as f32 - 0.5) * 0.45;
+                let (z, intensity) = match class {
+                    3 => (-1.35, 20.0),
+                    2 => (-1.5, 60.0),
+                    1 => (-1.5, 90.0),
+                    _ => (-1.5, 5.0 + 5.0 * rng.unit() as f32),
+                };
+                points.push(Point { x_m: x + jx, y_m: y + jy, z_m: z, intensity, time_lag_s: 0.0 });
+            }
+        }
+    }
+    let pillars = pillarize(&points, &g).unwrap();
+    let [h, w] = layout.image_size;
+    let images: Vec<u8> = (0..3 * h * w).map(|i| ((i * 31 + k * 17) % 251) as u8).collect();
+    let index = SplatIndex::new(&[front_camera()], &config.teacher.camera.frustum, &g, &Device::flex()).unwrap();
+    PreparedSample {
+        scene: format!("scene-{}", k / 4),
+        token: format!("frame-{k}"),
+        point_features: pillars.features,
+        cell_index: pillars.cell_index,
+        labels,
+        images,
+        splat_cells: index.cell_of_point,
+    }
+}
+
+fn dataset(config: &TrainConfig) -> PreparedSet {
+    let layout = SampleLayout::of(config).unwrap();
+    let train = (0..6).map(|k| frame(k, config, &layout)).collect();
+    let val = (6..8).map(|k| frame(k, config, &layout)).collect();
+    PreparedSet { layout, train, val }
+}
+
+fn options(dir: &std::path::Path, resume: bool, stop_after: Option<usize>) -> RunOptions {
+    RunOptions { run_dir: dir.to_path_buf(), resume, steps: None, stop_after, progress: false }
+}
+
+fn losses(dir: &std::path::Path) -> Vec<String> {
+    std::fs::read_to_string(dir.join("losses.csv")).unwrap().lines().skip(1).map(str::to_string).collect()
+}
+
+fn classifier_weights(model: &lidar2map_export::model::Student) -> Vec<f32> {
+    model.fpd.classifier.weight.val().into_data().try_into_vec::<f32>().unwrap()
+}
+
+#[test]
+fn loss_decreases_and_resume_reproduces_the_uninterrupted_run() {
+    let config = config();
+    let data = dataset(&config);
+    let tmp = tempfile::tempdir().unwrap();
+
+    // Uninterrupted run.
+    let full_dir = tmp.path().join("full");
+    let full = train(&config, &data, &options(&full_dir, false, None)).unwrap();
+    assert_eq!(full.state.step, 24);
+    let rows = losses(&full_dir);
+    assert_eq!(rows.len(), 24);
+    let total = |r: &String| r.split(',').nth(2).unwrap().parse::<f64>().unwrap();
+    let first: f64 = rows[..4].iter().map(total).sum::<f64>() / 4.0;
+    let last: f64 = rows[20..].iter().map(total).sum::<f64>() / 4.0;
+    println!("mean total loss: first 4 steps {first:.4}, last 4 steps {last:.4}");
+    assert!(last < 0.8 * first, "loss did not decrease: {first} -> {last}");
+    let seg = |r: &String| r.split(',').nth(3).unwrap().parse::<f64>().unwrap();
+    let (seg_first, seg_last) = (rows[..4].iter().map(seg).sum::<f64>(), rows[20..].iter().map(seg).sum::<f64>());
+    assert!(seg_last < 0.95 * seg_first, "student segmentation loss did not decrease: {seg_first} -> {seg_last}");
+    // Every distillation term was computed.
+    assert!(rows.iter().all(|r| r.split(',').skip(2).all(|c| c.parse::<f64>().is_ok())), "{}", rows[0]);
+    for f in ["loss.png", "miou.png", "metrics.json", "train.config.json", "checkpoints/latest"] {
+        assert!(full_dir.join(f).is_file(), "{f} missing");
+    }
+    assert_eq!(full.state.validations.iter().map(|v| v.step).collect::<Vec<_>>(), vec![12, 24]);
+
+    // Interrupted after 9 steps, then resumed.
+    let split_dir = tmp.path().join("split");
+    let part = train(&config, &data, &options(&split_dir, false, Some(9))).unwrap();
+    assert_eq!(part.state.step, 9);
+    let mut changed = config.clone();
+    changed.seed = 1; // ignored on resume: the checkpoint's configuration wins
+    let resumed = train(&changed, &data, &options(&split_dir, true, None)).unwrap();
+    assert_eq!(resumed.state.step, 24);
+    // Same frames, learning rates and optimiser state: the same numbers up to float
+    // summation order (flex's parallel reductions), far below what a lost Adam state or a
+    // shifted frame order changes.
+    let resumed_rows = losses(&split_dir);
+    assert_eq!(resumed_rows.len(), 24);
+    assert_eq!(resumed_rows[..9], rows[..9], "the first 9 steps are the same run");
+    for (a, b) in resumed_rows.iter().zip(&rows) {
+        let (ta, tb) = (total(a), total(b));
+        assert!((ta - tb).abs() <= 1e-3 * tb.abs(), "resumed loss {ta} vs uninterrupted {tb} ({a} / {b})");
+    }
+    let (wa, wb) = (classifier_weights(&resumed.model.student), classifier_weights(&full.model.student));
+    let max_diff = wa.iter().zip(&wb).map(|(a, b)| (a - b).abs()).fold(0.0f32, f32::max);
+    assert!(max_diff < 1e-3, "weights differ by {max_diff}");
+    let miou = |o: &lidar2map_export::train::RunOutcome| o.state.validations.iter().map(|v| v.report.miou).collect::<Vec<_>>();
+    for (a, b) in miou(&resumed).iter().zip(miou(&full)) {
+        assert!((a - b).abs() < 0.02, "validation mIoU {a} vs {b}");
+    }
+
+    // The exporter's entry point reads the student back from the run.
+    let (saved_config, student, id) = load_student(&full_dir).unwrap();
+    assert_eq!(serde_json::to_string(&saved_config).unwrap(), serde_json::to_string(&config).unwrap());
+    assert_eq!(classifier_weights(&student), classifier_weights(&full.model.student));
+    assert!(id.contains("step24"), "{id}");
+}
