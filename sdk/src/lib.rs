@@ -17,3 +17,4 @@ pub mod sweeps;
 
 pub use error::{Error, ErrorCode, Result};
 pub use grid::GridSpec;
+pub use points::{read_points, Point, PointCloud, PointFormat};
