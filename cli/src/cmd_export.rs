@@ -9,7 +9,8 @@ use indicatif::{ProgressBar, ProgressStyle};
 use lidar2map::{Error, Result};
 use lidar2map_export::model::params::trainable_params;
 use lidar2map_export::model::StudentConfig;
-use lidar2map_export::onnx::export_untrained;
+use lidar2map_export::onnx::{export_student, export_untrained, meta_for, write_atomic, CONFIG_FILE};
+use lidar2map_export::train::checkpoint::load_student;
 
 /// Arguments of `lidar2map export`.
 #[derive(Debug, Args)]
@@ -21,8 +22,12 @@ pub struct ExportArgs {
     #[arg(long)]
     pub config: Option<PathBuf>,
     /// Export freshly initialised weights (no training checkpoint yet).
-    #[arg(long)]
+    #[arg(long, conflicts_with = "run")]
     pub untrained: bool,
+    /// Export the student of a training run's newest checkpoint (a run folder of
+    /// `lidar2map train`, or one checkpoint folder inside it).
+    #[arg(long)]
+    pub run: Option<PathBuf>,
     /// Seed of the untrained weights.
     #[arg(long, default_value_t = 666)]
     pub seed: u64,
@@ -33,10 +38,12 @@ pub struct ExportArgs {
 
 /// Runs the export.
 pub fn run(args: &ExportArgs) -> Result<()> {
+    if let Some(run_dir) = &args.run {
+        return export_run(run_dir, &args.out);
+    }
     if !args.untrained {
         return Err(Error::InvalidArgument(
-            "export: only --untrained is available until training checkpoints exist (pass --untrained)"
-                .into(),
+            "export: pass --run RUN_DIR (a trained checkpoint) or --untrained".into(),
         ));
     }
     let config = match &args.config {
@@ -66,6 +73,30 @@ pub fn run(args: &ExportArgs) -> Result<()> {
         size(&out.fp32),
         out.fp16.display(),
         size(&out.fp16)
+    );
+    Ok(())
+}
+
+/// Exports the student of a run's newest checkpoint, with the training configuration in the
+/// metadata and the student configuration beside the models.
+fn export_run(run_dir: &std::path::Path, out: &std::path::Path) -> Result<()> {
+    let start = Instant::now();
+    let (train_config, student, checkpoint) = load_student(run_dir)?;
+    let mut meta = meta_for(&train_config.student, &checkpoint);
+    meta.sweeps = train_config.sweeps;
+    meta.train_config = serde_json::to_string(&train_config)
+        .map_err(|e| Error::Internal(format!("training config JSON: {e}")))?;
+    let exported = export_student(&student, &meta, out)?;
+    write_atomic(
+        &out.join(CONFIG_FILE),
+        serde_json::to_string_pretty(&train_config.student).unwrap_or_default().as_bytes(),
+    )?;
+    println!(
+        "exported {} parameters from {checkpoint} in {:.1} s:\n  {}\n  {}",
+        trainable_params(&student),
+        start.elapsed().as_secs_f64(),
+        exported.fp32.display(),
+        exported.fp16.display()
     );
     Ok(())
 }

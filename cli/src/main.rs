@@ -2,6 +2,7 @@
 
 use clap::{Parser, Subcommand};
 
+mod cmd_ablate;
 mod cmd_export;
 mod cmd_train;
 
@@ -21,6 +22,8 @@ pub enum Command {
     Export(cmd_export::ExportArgs),
     /// Train the student with the camera teacher (or print a model summary with --summary).
     Train(cmd_train::TrainArgs),
+    /// Equal-budget ablation: distillation modes and 2/4/6 BEV-FPD layers, as a markdown table.
+    Ablate(cmd_ablate::AblateArgs),
 }
 
 fn main() {
@@ -28,6 +31,7 @@ fn main() {
     let result = match cli.command {
         Command::Export(args) => cmd_export::run(&args),
         Command::Train(args) => cmd_train::run(&args),
+        Command::Ablate(args) => cmd_ablate::run(&args),
     };
     if let Err(e) = result {
         eprintln!("lidar2map: error [{}]: {e}", e.code() as u32);

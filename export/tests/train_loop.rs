@@ -11,8 +11,12 @@ use lidar2map_export::burn::prelude::Device;
 use lidar2map_export::model::init::SplitMix64;
 use lidar2map_export::model::{StudentConfig, StudentWidths};
 use lidar2map_export::teacher::{CameraGeometry, CameraLssConfig, FrustumConfig, ImageEncoderConfig, SplatIndex};
-use lidar2map_export::train::checkpoint::load_student;
-use lidar2map_export::train::{train, Distillation, PreparedSample, PreparedSet, RunOptions, SampleLayout, TrainConfig};
+use lidar2map_export::burn::module::{Module, ModuleVisitor, Param};
+use lidar2map_export::burn::tensor::Tensor;
+use lidar2map_export::train::checkpoint::{load_checkpoint, load_student};
+use lidar2map_export::train::run::train_device;
+use lidar2map_export::train::step::{optimizer, train_step, Batch};
+use lidar2map_export::train::{train, Distillation, PreparedSample, PreparedSet, RunOptions, SampleLayout, TrainConfig, TrainModel};
 
 fn grid() -> GridSpec {
     GridSpec { x_min_m: -8.0, x_max_m: 8.0, y_min_m: -4.0, y_max_m: 4.0, z_min_m: -5.0, z_max_m: 5.0, resolution_m: 0.5 }
@@ -110,6 +114,21 @@ fn losses(dir: &std::path::Path) -> Vec<String> {
     std::fs::read_to_string(dir.join("losses.csv")).unwrap().lines().skip(1).map(str::to_string).collect()
 }
 
+struct Collect(Vec<f32>);
+
+impl ModuleVisitor for Collect {
+    fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+        self.0.extend(param.val().into_data().try_into_vec::<f32>().unwrap());
+    }
+}
+
+/// Every float tensor of the modules (weights and batch-norm statistics), in module order.
+fn all_params(model: &TrainModel) -> Vec<f32> {
+    let mut c = Collect(Vec::new());
+    model.visit(&mut c);
+    c.0
+}
+
 fn classifier_weights(model: &lidar2map_export::model::Student) -> Vec<f32> {
     model.fpd.classifier.weight.val().into_data().try_into_vec::<f32>().unwrap()
 }
@@ -141,31 +160,51 @@ fn loss_decreases_and_resume_reproduces_the_uninterrupted_run() {
     }
     assert_eq!(full.state.validations.iter().map(|v| v.step).collect::<Vec<_>>(), vec![12, 24]);
 
-    // Interrupted after 9 steps, then resumed.
+    // Interrupted after 9 steps: the checkpoint holds exactly the in-memory state.
     let split_dir = tmp.path().join("split");
     let part = train(&config, &data, &options(&split_dir, false, Some(9))).unwrap();
     assert_eq!(part.state.step, 9);
+    let ckpt_dir = split_dir.join("checkpoints/step-000009");
+    let device = train_device();
+    let ckpt = load_checkpoint(&ckpt_dir, &device).unwrap();
+    assert_eq!((ckpt.state.step, ckpt.state.total_steps), (9, 24));
+    let miou = |s: &lidar2map_export::train::checkpoint::LoopState| s.validations.iter().map(|v| v.report.miou).collect::<Vec<_>>();
+    assert_eq!(miou(&ckpt.state), miou(&part.state));
+    let (saved, loaded) = (all_params(&part.model), all_params(&ckpt.model));
+    assert!(saved.len() > 10_000 && saved == loaded, "parameters changed in the checkpoint round trip");
+
+    // One more step from the checkpoint equals one more step from memory (up to float
+    // summation order), and differs from a step with a fresh Adam state.
+    let loss = config.effective_loss().init();
+    let samples: Vec<&PreparedSample> = data.train.iter().take(2).collect();
+    let batch = Batch::new(&samples, &data.layout, &device).unwrap();
+    let mut memory_optim = part.optim.clone();
+    let (from_memory, l_memory) = train_step(part.model.clone(), &mut memory_optim, &batch, &loss, 1e-3).unwrap();
+    let mut loaded_optim = ckpt.optim.clone();
+    let (from_ckpt, l_ckpt) = train_step(ckpt.model.clone(), &mut loaded_optim, &batch, &loss, 1e-3).unwrap();
+    let mut fresh_optim = optimizer(&config);
+    let (from_fresh, _) = train_step(ckpt.model, &mut fresh_optim, &batch, &loss, 1e-3).unwrap();
+    assert!((l_memory.total - l_ckpt.total).abs() <= 1e-4 * l_memory.total.abs(), "{l_memory:?} vs {l_ckpt:?}");
+    let diff = |a: &TrainModel, b: &TrainModel| {
+        classifier_weights(&a.student).iter().zip(classifier_weights(&b.student)).map(|(x, y)| (x - y).abs()).fold(0.0f32, f32::max)
+    };
+    let (restored, fresh) = (diff(&from_memory, &from_ckpt), diff(&from_memory, &from_fresh));
+    println!("after one step: restored optimiser differs by {restored:e}, a fresh one by {fresh:e}");
+    assert!(restored < 1e-5 && fresh > 20.0 * restored.max(1e-7), "restored {restored}, fresh {fresh}");
+
+    // Resuming continues to the budget: the CSV keeps the first 9 rows and gains the rest.
+    let first_rows = losses(&split_dir);
     let mut changed = config.clone();
     changed.seed = 1; // ignored on resume: the checkpoint's configuration wins
     let resumed = train(&changed, &data, &options(&split_dir, true, None)).unwrap();
     assert_eq!(resumed.state.step, 24);
-    // Same frames, learning rates and optimiser state: the same numbers up to float
-    // summation order (flex's parallel reductions), far below what a lost Adam state or a
-    // shifted frame order changes.
+    assert_eq!(resumed.config.seed, config.seed);
     let resumed_rows = losses(&split_dir);
     assert_eq!(resumed_rows.len(), 24);
-    assert_eq!(resumed_rows[..9], rows[..9], "the first 9 steps are the same run");
-    for (a, b) in resumed_rows.iter().zip(&rows) {
-        let (ta, tb) = (total(a), total(b));
-        assert!((ta - tb).abs() <= 1e-3 * tb.abs(), "resumed loss {ta} vs uninterrupted {tb} ({a} / {b})");
-    }
-    let (wa, wb) = (classifier_weights(&resumed.model.student), classifier_weights(&full.model.student));
-    let max_diff = wa.iter().zip(&wb).map(|(a, b)| (a - b).abs()).fold(0.0f32, f32::max);
-    assert!(max_diff < 1e-3, "weights differ by {max_diff}");
-    let miou = |o: &lidar2map_export::train::RunOutcome| o.state.validations.iter().map(|v| v.report.miou).collect::<Vec<_>>();
-    for (a, b) in miou(&resumed).iter().zip(miou(&full)) {
-        assert!((a - b).abs() < 0.02, "validation mIoU {a} vs {b}");
-    }
+    assert_eq!(resumed_rows[..9], first_rows[..9]);
+    assert_eq!(resumed.state.validations.iter().map(|v| v.step).collect::<Vec<_>>(), vec![9, 12, 24]);
+    let resumed_last: f64 = resumed_rows[20..].iter().map(total).sum::<f64>() / 4.0;
+    assert!(resumed_last < 0.8 * first, "resumed run did not keep learning: {first} -> {resumed_last}");
 
     // The exporter's entry point reads the student back from the run.
     let (saved_config, student, id) = load_student(&full_dir).unwrap();

@@ -37,16 +37,26 @@ pub struct RunOptions {
 }
 
 /// What a finished run leaves.
-#[derive(Debug)]
 pub struct RunOutcome {
     /// The configuration trained.
     pub config: TrainConfig,
     /// The trained modules.
     pub model: TrainModel,
+    /// The optimiser (with its state).
+    pub optim: burn::optim::ModuleOptimizer,
     /// Steps done and every validation.
     pub state: LoopState,
     /// The newest checkpoint folder.
     pub checkpoint: PathBuf,
+}
+
+impl std::fmt::Debug for RunOutcome {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("RunOutcome")
+            .field("state", &self.state)
+            .field("checkpoint", &self.checkpoint)
+            .finish_non_exhaustive()
+    }
 }
 
 /// The device training runs on: the CPU `flex` backend with autodiff.
@@ -236,5 +246,5 @@ pub fn train(config: &TrainConfig, data: &PreparedSet, options: &RunOptions) -> 
             None => validate_and_save(run_dir, &config, &model, &optim, &mut state, data, &device)?,
         },
     };
-    Ok(RunOutcome { config, model, state, checkpoint })
+    Ok(RunOutcome { config, model, optim, state, checkpoint })
 }
