@@ -54,8 +54,7 @@ pub fn run(args: &AblateArgs) -> Result<()> {
     let base = TrainConfig::preset(&args.preset)?;
     let version = find_version(&args.data, args.version.as_deref())?;
     std::fs::create_dir_all(&args.out).map_err(|e| Error::io(&args.out, e))?;
-    let mut table = String::from(
-        "| variant | student params | ");
+    let mut table = String::from("| variant | student params | ");
     let classes = base.student.classes.clone();
     for c in classes.iter().skip(1) {
         let _ = write!(table, "{c} IoU | ");
@@ -77,13 +76,18 @@ pub fn run(args: &AblateArgs) -> Result<()> {
         let options = RunOptions { run_dir, resume: false, steps: None, stop_after: None, progress: true };
         let outcome = train(&config, &set, &options)?;
         let seconds = start.elapsed().as_secs_f64();
-        let report = outcome.state.validations.last().map(|v| v.report.clone()).ok_or_else(|| {
-            Error::InvalidArgument("ablate: the dataset has no validation scene".into())
-        })?;
+        let report =
+            outcome.state.validations.last().map(|v| v.report.clone()).ok_or_else(|| {
+                Error::InvalidArgument("ablate: the dataset has no validation scene".into())
+            })?;
         let _ = write!(table, "| {name} | {} | ", trainable_params(&outcome.model.student));
         for c in 1..classes.len() {
             let iou = report.iou.get(c).copied().flatten();
-            let _ = write!(table, "{} | ", iou.map(|v| format!("{:.1}", 100.0 * v)).unwrap_or_else(|| "-".into()));
+            let _ = write!(
+                table,
+                "{} | ",
+                iou.map(|v| format!("{:.1}", 100.0 * v)).unwrap_or_else(|| "-".into())
+            );
         }
         let _ = writeln!(table, "{:.1} | {seconds:.0} |", 100.0 * report.miou);
         println!("{name}: mIoU {:.1} % in {seconds:.0} s", 100.0 * report.miou);

@@ -142,7 +142,9 @@ pub fn run(args: &TrainArgs) -> Result<()> {
         return print_summary(&config);
     }
     let (Some(data), Some(out)) = (&args.data, &args.out) else {
-        return Err(Error::InvalidArgument("train: --data DIR and --out RUN_DIR are required (or --summary)".into()));
+        return Err(Error::InvalidArgument(
+            "train: --data DIR and --out RUN_DIR are required (or --summary)".into(),
+        ));
     };
     let version = find_version(data, args.version.as_deref())?;
     let cache = args.cache.clone().unwrap_or_else(|| out.join("prepared"));
@@ -156,14 +158,21 @@ pub fn run(args: &TrainArgs) -> Result<()> {
         cache.display()
     );
     let start = Instant::now();
-    let options = RunOptions { run_dir: out.clone(), resume: args.resume, steps: args.steps, stop_after: None, progress: true };
+    let options = RunOptions {
+        run_dir: out.clone(),
+        resume: args.resume,
+        steps: args.steps,
+        stop_after: None,
+        progress: true,
+    };
     let outcome = train(&config, &set, &options)?;
     let last = outcome.state.validations.last();
     println!(
         "trained {} steps in {:.1} s; validation mIoU {}; checkpoint {}",
         outcome.state.step,
         start.elapsed().as_secs_f64(),
-        last.map(|v| format!("{:.1} % ({:?})", 100.0 * v.report.miou, v.report.iou)).unwrap_or_else(|| "n/a (no validation scene)".into()),
+        last.map(|v| format!("{:.1} % ({:?})", 100.0 * v.report.miou, v.report.iou))
+            .unwrap_or_else(|| "n/a (no validation scene)".into()),
         outcome.checkpoint.display()
     );
     Ok(())

@@ -7,19 +7,31 @@ use lidar2map::pillars::pillarize;
 use lidar2map::points::Point;
 use lidar2map::pose::Pose;
 use lidar2map::GridSpec;
+use lidar2map_export::burn::module::{Module, ModuleVisitor, Param};
 use lidar2map_export::burn::prelude::Device;
+use lidar2map_export::burn::tensor::Tensor;
 use lidar2map_export::model::init::SplitMix64;
 use lidar2map_export::model::{StudentConfig, StudentWidths};
-use lidar2map_export::teacher::{CameraGeometry, CameraLssConfig, FrustumConfig, ImageEncoderConfig, SplatIndex};
-use lidar2map_export::burn::module::{Module, ModuleVisitor, Param};
-use lidar2map_export::burn::tensor::Tensor;
+use lidar2map_export::teacher::{
+    CameraGeometry, CameraLssConfig, FrustumConfig, ImageEncoderConfig, SplatIndex,
+};
 use lidar2map_export::train::checkpoint::{load_checkpoint, load_student};
 use lidar2map_export::train::run::train_device;
 use lidar2map_export::train::step::{optimizer, train_step, Batch};
-use lidar2map_export::train::{train, Distillation, PreparedSample, PreparedSet, RunOptions, SampleLayout, TrainConfig, TrainModel};
+use lidar2map_export::train::{
+    train, Distillation, PreparedSample, PreparedSet, RunOptions, SampleLayout, TrainConfig, TrainModel,
+};
 
 fn grid() -> GridSpec {
-    GridSpec { x_min_m: -8.0, x_max_m: 8.0, y_min_m: -4.0, y_max_m: 4.0, z_min_m: -5.0, z_max_m: 5.0, resolution_m: 0.5 }
+    GridSpec {
+        x_min_m: -8.0,
+        x_max_m: 8.0,
+        y_min_m: -4.0,
+        y_max_m: 4.0,
+        z_min_m: -5.0,
+        z_max_m: 5.0,
+        resolution_m: 0.5,
+    }
 }
 
 fn config() -> TrainConfig {
@@ -33,7 +45,8 @@ fn config() -> TrainConfig {
     };
     let student = StudentConfig::new(grid(), lidar2map::model_meta::map_classes(), 2, widths);
     let frustum = FrustumConfig::new(16, 32).with_depth_max_m(9.0).with_depth_step_m(1.0);
-    let camera = CameraLssConfig::new(frustum).with_encoder(ImageEncoderConfig::new().with_width(4).with_blocks_per_stage(1));
+    let camera = CameraLssConfig::new(frustum)
+        .with_encoder(ImageEncoderConfig::new().with_width(4).with_blocks_per_stage(1));
     let mut c = TrainConfig::around(student, camera, 1).with_batch_size(2).with_steps(24).with_val_every(12);
     c.teacher.attention_reduction = 4;
     c.optim.learning_rate = 3e-3;
@@ -42,9 +55,13 @@ fn config() -> TrainConfig {
 }
 
 fn front_camera() -> CameraGeometry {
-    let ego_from_camera =
-        Pose::from_matrix_row_major(&[[0.0, 0.0, 1.0, 0.0], [-1.0, 0.0, 0.0, 0.0], [0.0, -1.0, 0.0, 1.5], [0.0, 0.0, 0.0, 1.0]])
-            .unwrap();
+    let ego_from_camera = Pose::from_matrix_row_major(&[
+        [0.0, 0.0, 1.0, 0.0],
+        [-1.0, 0.0, 0.0, 0.0],
+        [0.0, -1.0, 0.0, 1.5],
+        [0.0, 0.0, 0.0, 1.0],
+    ])
+    .unwrap();
     CameraGeometry::new([[16.0, 0.0, 15.5], [0.0, 16.0, 7.5], [0.0, 0.0, 1.0]], ego_from_camera).unwrap()
 }
 
@@ -87,7 +104,8 @@ fn frame(k: usize, config: &TrainConfig, layout: &SampleLayout) -> PreparedSampl
     let pillars = pillarize(&points, &g).unwrap();
     let [h, w] = layout.image_size;
     let images: Vec<u8> = (0..3 * h * w).map(|i| ((i * 31 + k * 17) % 251) as u8).collect();
-    let index = SplatIndex::new(&[front_camera()], &config.teacher.camera.frustum, &g, &Device::flex()).unwrap();
+    let index =
+        SplatIndex::new(&[front_camera()], &config.teacher.camera.frustum, &g, &Device::flex()).unwrap();
     PreparedSample {
         scene: format!("scene-{}", k / 4),
         token: format!("frame-{k}"),
@@ -151,8 +169,12 @@ fn loss_decreases_and_resume_reproduces_the_uninterrupted_run() {
     println!("mean total loss: first 4 steps {first:.4}, last 4 steps {last:.4}");
     assert!(last < 0.8 * first, "loss did not decrease: {first} -> {last}");
     let seg = |r: &String| r.split(',').nth(3).unwrap().parse::<f64>().unwrap();
-    let (seg_first, seg_last) = (rows[..4].iter().map(seg).sum::<f64>(), rows[20..].iter().map(seg).sum::<f64>());
-    assert!(seg_last < 0.95 * seg_first, "student segmentation loss did not decrease: {seg_first} -> {seg_last}");
+    let (seg_first, seg_last) =
+        (rows[..4].iter().map(seg).sum::<f64>(), rows[20..].iter().map(seg).sum::<f64>());
+    assert!(
+        seg_last < 0.95 * seg_first,
+        "student segmentation loss did not decrease: {seg_first} -> {seg_last}"
+    );
     // Every distillation term was computed.
     assert!(rows.iter().all(|r| r.split(',').skip(2).all(|c| c.parse::<f64>().is_ok())), "{}", rows[0]);
     for f in ["loss.png", "miou.png", "metrics.json", "train.config.json", "checkpoints/latest"] {
@@ -168,7 +190,9 @@ fn loss_decreases_and_resume_reproduces_the_uninterrupted_run() {
     let device = train_device();
     let ckpt = load_checkpoint(&ckpt_dir, &device).unwrap();
     assert_eq!((ckpt.state.step, ckpt.state.total_steps), (9, 24));
-    let miou = |s: &lidar2map_export::train::checkpoint::LoopState| s.validations.iter().map(|v| v.report.miou).collect::<Vec<_>>();
+    let miou = |s: &lidar2map_export::train::checkpoint::LoopState| {
+        s.validations.iter().map(|v| v.report.miou).collect::<Vec<_>>()
+    };
     assert_eq!(miou(&ckpt.state), miou(&part.state));
     let (saved, loaded) = (all_params(&part.model), all_params(&ckpt.model));
     assert!(saved.len() > 10_000 && saved == loaded, "parameters changed in the checkpoint round trip");
@@ -179,14 +203,22 @@ fn loss_decreases_and_resume_reproduces_the_uninterrupted_run() {
     let samples: Vec<&PreparedSample> = data.train.iter().take(2).collect();
     let batch = Batch::new(&samples, &data.layout, &device).unwrap();
     let mut memory_optim = part.optim.clone();
-    let (from_memory, l_memory) = train_step(part.model.clone(), &mut memory_optim, &batch, &loss, 1e-3).unwrap();
+    let (from_memory, l_memory) =
+        train_step(part.model.clone(), &mut memory_optim, &batch, &loss, 1e-3).unwrap();
     let mut loaded_optim = ckpt.optim.clone();
     let (from_ckpt, l_ckpt) = train_step(ckpt.model.clone(), &mut loaded_optim, &batch, &loss, 1e-3).unwrap();
     let mut fresh_optim = optimizer(&config);
     let (from_fresh, _) = train_step(ckpt.model, &mut fresh_optim, &batch, &loss, 1e-3).unwrap();
-    assert!((l_memory.total - l_ckpt.total).abs() <= 1e-4 * l_memory.total.abs(), "{l_memory:?} vs {l_ckpt:?}");
+    assert!(
+        (l_memory.total - l_ckpt.total).abs() <= 1e-4 * l_memory.total.abs(),
+        "{l_memory:?} vs {l_ckpt:?}"
+    );
     let diff = |a: &TrainModel, b: &TrainModel| {
-        classifier_weights(&a.student).iter().zip(classifier_weights(&b.student)).map(|(x, y)| (x - y).abs()).fold(0.0f32, f32::max)
+        classifier_weights(&a.student)
+            .iter()
+            .zip(classifier_weights(&b.student))
+            .map(|(x, y)| (x - y).abs())
+            .fold(0.0f32, f32::max)
     };
     let (restored, fresh) = (diff(&from_memory, &from_ckpt), diff(&from_memory, &from_fresh));
     println!("after one step: restored optimiser differs by {restored:e}, a fresh one by {fresh:e}");

@@ -56,9 +56,12 @@ pub fn save_checkpoint(
         .save_file(&model_path)
         .map_err(|e| Error::format(&model_path, format!("saving the model record: {e:?}")))?;
     let optim_path = dir.join(OPTIM_FILE);
-    optim.save(&optim_path).map_err(|e| Error::format(&optim_path, format!("saving the optimiser state: {e:?}")))?;
+    optim
+        .save(&optim_path)
+        .map_err(|e| Error::format(&optim_path, format!("saving the optimiser state: {e:?}")))?;
     config.save_checked(&dir.join(CONFIG_FILE))?;
-    let json = serde_json::to_string_pretty(state).map_err(|e| Error::Internal(format!("loop state JSON: {e}")))?;
+    let json =
+        serde_json::to_string_pretty(state).map_err(|e| Error::Internal(format!("loop state JSON: {e}")))?;
     crate::onnx::write_atomic(&dir.join(STATE_FILE), json.as_bytes())?;
     let name = dir.file_name().map(|n| n.to_string_lossy().to_string()).unwrap_or_default();
     crate::onnx::write_atomic(&root.join("latest"), name.as_bytes())?;
@@ -74,7 +77,10 @@ pub fn latest_checkpoint(run_dir: &Path) -> Result<Option<PathBuf>> {
     let name = std::fs::read_to_string(&latest).map_err(|e| Error::io(&latest, e))?;
     let dir = checkpoints_dir(run_dir).join(name.trim());
     if !dir.join(STATE_FILE).is_file() {
-        return Err(Error::format(&latest, format!("names checkpoint {} which has no {STATE_FILE}", dir.display())));
+        return Err(Error::format(
+            &latest,
+            format!("names checkpoint {} which has no {STATE_FILE}", dir.display()),
+        ));
     }
     Ok(Some(dir))
 }
@@ -93,7 +99,10 @@ pub struct Checkpoint {
 
 impl std::fmt::Debug for Checkpoint {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("Checkpoint").field("config", &self.config).field("state", &self.state).finish_non_exhaustive()
+        f.debug_struct("Checkpoint")
+            .field("config", &self.config)
+            .field("state", &self.state)
+            .finish_non_exhaustive()
     }
 }
 
@@ -108,8 +117,8 @@ pub fn load_checkpoint(dir: &Path, device: &Device) -> Result<Checkpoint> {
     let config = checkpoint_config(dir)?;
     let state_path = dir.join(STATE_FILE);
     let text = std::fs::read_to_string(&state_path).map_err(|e| Error::io(&state_path, e))?;
-    let state: LoopState =
-        serde_json::from_str(&text).map_err(|e| Error::format(&state_path, format!("loop state JSON: {e}")))?;
+    let state: LoopState = serde_json::from_str(&text)
+        .map_err(|e| Error::format(&state_path, format!("loop state JSON: {e}")))?;
     let model_path = dir.join(MODEL_FILE);
     let model = TrainModel::init(&config, device)?
         .try_load_file(&model_path)
@@ -128,7 +137,10 @@ pub fn load_student(run_or_checkpoint: &Path) -> Result<(TrainConfig, crate::mod
         run_or_checkpoint.to_path_buf()
     } else {
         latest_checkpoint(run_or_checkpoint)?.ok_or_else(|| {
-            Error::InvalidArgument(format!("run {}: no checkpoint (checkpoints/latest missing)", run_or_checkpoint.display()))
+            Error::InvalidArgument(format!(
+                "run {}: no checkpoint (checkpoints/latest missing)",
+                run_or_checkpoint.display()
+            ))
         })?
     };
     let ckpt = load_checkpoint(&dir, &Device::flex())?;

@@ -10,7 +10,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::distill::losses::DistillLossConfig;
 use crate::model::fpd::FpdConfig;
-use crate::model::StudentConfig;
+use crate::model::{StudentConfig, StudentWidths};
 use crate::teacher::{CameraLssConfig, FrustumConfig, ImageEncoderConfig, TeacherConfig};
 
 /// Which parts of the online distillation run (the paper's Tab. 6 ablation).
@@ -147,9 +147,8 @@ impl TrainConfig {
     pub fn around(student: StudentConfig, camera: CameraLssConfig, num_cameras: usize) -> Self {
         let lidar_channels = student.widths.neck[1];
         let camera = camera.with_bev_channels(lidar_channels);
-        let teacher = TeacherConfig::new(camera)
-            .with_lidar_channels(lidar_channels)
-            .with_num_cameras(num_cameras);
+        let teacher =
+            TeacherConfig::new(camera).with_lidar_channels(lidar_channels).with_num_cameras(num_cameras);
         let loss = DistillLossConfig::new(student.classes.len());
         TrainConfig::new(student, teacher, loss)
     }
@@ -173,15 +172,32 @@ impl TrainConfig {
         Self::around(StudentConfig::vehicle_setting_2(), CameraLssConfig::new(frustum), 2)
     }
 
-    /// The 2-core CPU demo: the `cpu_small` student (100 x 200 grid at 0.3 m), one front camera
-    /// at 64 x 176 (stride 8, 1 m depth bins over [1, 31) m), a light image encoder, batch 2,
-    /// 300 steps, validation every 50.
+    /// The 2-core CPU demo: the `cpu_small` student's grid (100 x 200 cells at 0.3 m, 3-layer
+    /// FPD) at half its widths (about 3.5 GMAC per frame instead of 13.7), one front camera at
+    /// 64 x 176 (stride 8, 1 m depth bins over [1, 31) m), a light image encoder, batch 2, 300
+    /// steps, validation every 50.
+    ///
+    /// The feature distillation's L1 sum (the reference's: summed over channels and cells,
+    /// divided by the batch) is about 1e4 times the segmentation loss at this size, so its
+    /// weight is 4e-5 (instead of 0.4) to keep it comparable, and the teacher's affinity maps
+    /// are detached (the feature term teaches the student only).
     pub fn cpu_demo() -> Self {
         let frustum = FrustumConfig::new(64, 176).with_depth_max_m(31.0).with_depth_step_m(1.0);
         let camera = CameraLssConfig::new(frustum)
             .with_encoder(ImageEncoderConfig::new().with_width(16).with_blocks_per_stage(1));
-        let mut config = Self::around(StudentConfig::cpu_small(), camera, 1).with_steps(300).with_val_every(50);
+        let mut student = StudentConfig::cpu_small();
+        student.widths = StudentWidths {
+            point: 16,
+            blocks: [16, 32, 64],
+            neck: [48, 32],
+            fpd_stem: 16,
+            fpd_stages: [16, 32, 48, 64, 64, 64],
+            fpd_head: [32, 16],
+        };
+        let mut config = Self::around(student, camera, 1).with_steps(300).with_val_every(50);
         config.teacher.attention_reduction = 8;
+        config.loss.feature_kd_weight = 4e-5;
+        config.loss.feature_kd.detach_teacher = true;
         config
     }
 
@@ -229,8 +245,11 @@ impl TrainConfig {
     /// fused feature.
     pub fn teacher_decoder(&self) -> FpdConfig {
         let s = &self.student;
-        let channels_in =
-            if self.teacher.num_cameras > 0 { self.teacher.camera.bev_channels } else { self.teacher.lidar_channels };
+        let channels_in = if self.teacher.num_cameras > 0 {
+            self.teacher.camera.bev_channels
+        } else {
+            self.teacher.lidar_channels
+        };
         FpdConfig::new(
             channels_in,
             s.classes.len(),
@@ -258,7 +277,11 @@ impl TrainConfig {
         };
         let neck = self.student.widths.neck[1];
         if self.teacher.lidar_channels != neck {
-            return bad("teacher.lidar_channels", &format!("{neck} (the student's neck width)"), self.teacher.lidar_channels.to_string());
+            return bad(
+                "teacher.lidar_channels",
+                &format!("{neck} (the student's neck width)"),
+                self.teacher.lidar_channels.to_string(),
+            );
         }
         if self.teacher.num_cameras > 0 && self.teacher.camera.bev_channels != neck {
             return bad(
@@ -271,7 +294,11 @@ impl TrainConfig {
             return bad("teacher.num_cameras", "0..=6", self.teacher.num_cameras.to_string());
         }
         if self.loss.classes != self.student.classes.len() {
-            return bad("loss.classes", &self.student.classes.len().to_string(), self.loss.classes.to_string());
+            return bad(
+                "loss.classes",
+                &self.student.classes.len().to_string(),
+                self.loss.classes.to_string(),
+            );
         }
         if self.batch_size == 0 {
             return bad("batch_size", ">= 1", "0".into());
@@ -294,8 +321,8 @@ impl TrainConfig {
     /// Reads a configuration saved by [`TrainConfig::save_checked`] and validates it.
     pub fn load_checked(path: &Path) -> Result<Self> {
         let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
-        let config: TrainConfig =
-            serde_json::from_str(&text).map_err(|e| Error::format(path, format!("training config JSON: {e}")))?;
+        let config: TrainConfig = serde_json::from_str(&text)
+            .map_err(|e| Error::format(path, format!("training config JSON: {e}")))?;
         config.validate()?;
         Ok(config)
     }
@@ -321,7 +348,11 @@ mod tests {
             config.validate().unwrap();
             config.save_checked(&path).unwrap();
             let back = TrainConfig::load_checked(&path).unwrap();
-            assert_eq!(serde_json::to_string(&back).unwrap(), serde_json::to_string(&config).unwrap(), "{name}");
+            assert_eq!(
+                serde_json::to_string(&back).unwrap(),
+                serde_json::to_string(&config).unwrap(),
+                "{name}"
+            );
         }
         let e = TrainConfig::preset("big").unwrap_err().to_string();
         assert!(e.contains("big") && e.contains("cpu_demo"), "{e}");
@@ -332,7 +363,7 @@ mod tests {
         let mut c = TrainConfig::cpu_demo();
         c.distillation = Distillation::FeatureKd;
         let l = c.effective_loss();
-        assert!(l.feature_kd_weight == 0.4 && l.logit_kd_weight == 0.0);
+        assert!(l.feature_kd_weight > 0.0 && l.logit_kd_weight == 0.0);
         c.distillation = Distillation::Baseline;
         assert!(c.camera_channels().is_empty());
         c.distillation = Distillation::All;

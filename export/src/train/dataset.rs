@@ -105,7 +105,9 @@ impl SampleLayout {
             None
         };
         match problem {
-            Some(p) => Err(Error::InvalidArgument(format!("prepared sample {} (scene {}): {p}", s.token, s.scene))),
+            Some(p) => {
+                Err(Error::InvalidArgument(format!("prepared sample {} (scene {}): {p}", s.token, s.scene)))
+            }
             None => Ok(()),
         }
     }
@@ -169,7 +171,10 @@ struct Reader<'a> {
 impl Reader<'_> {
     fn take(&mut self, n: usize, what: &str) -> Result<&[u8]> {
         let end = self.at.checked_add(n).filter(|&e| e <= self.bytes.len()).ok_or_else(|| {
-            Error::format(self.path, format!("prepared sample: truncated in {what} (need {n} bytes at {})", self.at))
+            Error::format(
+                self.path,
+                format!("prepared sample: truncated in {what} (need {n} bytes at {})", self.at),
+            )
         })?;
         let out = &self.bytes[self.at..end];
         self.at = end;
@@ -178,9 +183,13 @@ impl Reader<'_> {
 
     fn len(&mut self, what: &str, elem: usize) -> Result<usize> {
         let raw = self.take(8, what)?;
-        let n = u64::from_le_bytes(raw.try_into().map_err(|_| Error::Internal("8-byte slice".into()))?) as usize;
+        let n =
+            u64::from_le_bytes(raw.try_into().map_err(|_| Error::Internal("8-byte slice".into()))?) as usize;
         if n.saturating_mul(elem) > self.bytes.len() {
-            return Err(Error::format(self.path, format!("prepared sample: {what} length {n} exceeds the file")));
+            return Err(Error::format(
+                self.path,
+                format!("prepared sample: {what} length {n} exceeds the file"),
+            ));
         }
         Ok(n)
     }
@@ -193,16 +202,15 @@ impl Reader<'_> {
 
     fn text(&mut self, what: &str) -> Result<String> {
         let bytes = self.vec::<u8, 1>(what, |b| b[0])?;
-        String::from_utf8(bytes).map_err(|_| Error::format(self.path, format!("prepared sample: {what} is not UTF-8")))
+        String::from_utf8(bytes)
+            .map_err(|_| Error::format(self.path, format!("prepared sample: {what} is not UTF-8")))
     }
 }
 
 /// Reads a sample written by [`write_sample`].
 pub fn read_sample(path: &Path) -> Result<PreparedSample> {
     let mut bytes = Vec::new();
-    std::fs::File::open(path)
-        .and_then(|mut f| f.read_to_end(&mut bytes))
-        .map_err(|e| Error::io(path, e))?;
+    std::fs::File::open(path).and_then(|mut f| f.read_to_end(&mut bytes)).map_err(|e| Error::io(path, e))?;
     let mut r = Reader { bytes: &bytes, at: 0, path };
     if r.take(MAGIC.len(), "magic")? != MAGIC {
         return Err(Error::format(path, "prepared sample: bad magic (expected L2MPREP1)"));
@@ -282,7 +290,11 @@ pub fn prepare_frame(
     })
 }
 
-fn camera_inputs(frame: &FrameRecord, config: &TrainConfig, layout: &SampleLayout) -> Result<(Vec<u8>, Vec<u32>)> {
+fn camera_inputs(
+    frame: &FrameRecord,
+    config: &TrainConfig,
+    layout: &SampleLayout,
+) -> Result<(Vec<u8>, Vec<u32>)> {
     let channels = config.camera_channels();
     if channels.is_empty() {
         return Ok((Vec::new(), Vec::new()));
@@ -303,7 +315,8 @@ fn camera_inputs(frame: &FrameRecord, config: &TrainConfig, layout: &SampleLayou
             .map_err(|e| Error::format(&camera.path, format!("camera image: {e}")))?
             .to_rgb8();
         let (src_w, src_h) = decoded.dimensions();
-        let resized = image::imageops::resize(&decoded, w as u32, h as u32, image::imageops::FilterType::Triangle);
+        let resized =
+            image::imageops::resize(&decoded, w as u32, h as u32, image::imageops::FilterType::Triangle);
         for c in 0..3 {
             images.extend(resized.pixels().map(|p| p.0[c]));
         }
@@ -311,20 +324,32 @@ fn camera_inputs(frame: &FrameRecord, config: &TrainConfig, layout: &SampleLayou
         let full = CameraGeometry::new(camera.intrinsics, ego_from_camera)?;
         geometry.push(full.resized(w as f64 / src_w.max(1) as f64, h as f64 / src_h.max(1) as f64));
     }
-    let index = SplatIndex::new(&geometry, &config.teacher.camera.frustum, &config.student.grid, &burn::tensor::Device::flex())?;
+    let index = SplatIndex::new(
+        &geometry,
+        &config.teacher.camera.frustum,
+        &config.student.grid,
+        &burn::tensor::Device::flex(),
+    )?;
     Ok((images, index.cell_of_point))
 }
 
 fn bar(len: u64, what: &str) -> ProgressBar {
     ProgressBar::new(len).with_style(
-        ProgressStyle::with_template(&format!("{what} {{bar:30}} {{pos}}/{{len}} [{{elapsed}} < {{eta}}] {{msg}}"))
-            .unwrap_or_else(|_| ProgressStyle::default_bar()),
+        ProgressStyle::with_template(&format!(
+            "{what} {{bar:30}} {{pos}}/{{len}} [{{elapsed}} < {{eta}}] {{msg}}"
+        ))
+        .unwrap_or_else(|_| ProgressStyle::default_bar()),
     )
 }
 
 /// Prepares (or reads from `cache_dir/<cache_key>/`) every keyframe of `<dataroot>/<version>`,
 /// split into training and validation scenes by [`split_scenes`]. Shows a progress bar.
-pub fn prepare_dataset(dataroot: &Path, version: &str, config: &TrainConfig, cache_dir: &Path) -> Result<PreparedSet> {
+pub fn prepare_dataset(
+    dataroot: &Path,
+    version: &str,
+    config: &TrainConfig,
+    cache_dir: &Path,
+) -> Result<PreparedSet> {
     config.validate()?;
     let layout = SampleLayout::of(config)?;
     let dataset = NuScenesDataset::open(dataroot, version)?;
@@ -377,7 +402,11 @@ pub fn prepare_dataset(dataroot: &Path, version: &str, config: &TrainConfig, cac
     for r in results {
         let (is_val, sample) = r?;
         set.layout.check(&sample)?;
-        if is_val { set.val.push(sample) } else { set.train.push(sample) }
+        if is_val {
+            set.val.push(sample)
+        } else {
+            set.train.push(sample)
+        }
     }
     Ok(set)
 }

@@ -54,7 +54,8 @@ fn line(pic: &mut Picture, (x0, y0): (f64, f64), (x1, y1): (f64, f64), c: [u8; 3
 /// it fits the data).
 pub fn render_plot(title: &str, x_label: &str, series: &[Series], y_range: Option<(f64, f64)>) -> Picture {
     let mut pic = Picture::new(WIDTH, HEIGHT, [255, 255, 255]);
-    let finite = || series.iter().flat_map(|s| s.points.iter()).filter(|(x, y)| x.is_finite() && y.is_finite());
+    let finite =
+        || series.iter().flat_map(|s| s.points.iter()).filter(|(x, y)| x.is_finite() && y.is_finite());
     let (mut x_min, mut x_max) = finite().fold((f64::MAX, f64::MIN), |(a, b), &(x, _)| (a.min(x), b.max(x)));
     let (mut y_min, mut y_max) = y_range
         .unwrap_or_else(|| finite().fold((f64::MAX, f64::MIN), |(a, b), &(_, y)| (a.min(y), b.max(y))));
@@ -87,7 +88,13 @@ pub fn render_plot(title: &str, x_label: &str, series: &[Series], y_range: Optio
     }
     pic.fill_rect(LEFT, TOP, 2, HEIGHT - TOP - BOTTOM, [0, 0, 0]);
     pic.fill_rect(LEFT, HEIGHT - BOTTOM, WIDTH - LEFT - RIGHT, 2, [0, 0, 0]);
-    pic.text(LEFT + (WIDTH - LEFT - RIGHT) / 2 - x_label.len() * 6, HEIGHT - BOTTOM + 30, x_label, 2, [0, 0, 0]);
+    pic.text(
+        LEFT + (WIDTH - LEFT - RIGHT) / 2 - x_label.len() * 6,
+        HEIGHT - BOTTOM + 30,
+        x_label,
+        2,
+        [0, 0, 0],
+    );
     for s in series {
         let pts: Vec<(f64, f64)> = s
             .points
@@ -112,7 +119,13 @@ pub fn render_plot(title: &str, x_label: &str, series: &[Series], y_range: Optio
 }
 
 /// Renders and writes a plot (see [`render_plot`]) as PNG.
-pub fn write_plot(path: &Path, title: &str, x_label: &str, series: &[Series], y_range: Option<(f64, f64)>) -> Result<()> {
+pub fn write_plot(
+    path: &Path,
+    title: &str,
+    x_label: &str,
+    series: &[Series],
+    y_range: Option<(f64, f64)>,
+) -> Result<()> {
     render_plot(title, x_label, series, y_range).write_png(path)
 }
 
@@ -137,10 +150,17 @@ mod tests {
 
     #[test]
     fn plot_draws_lines_and_legend() {
-        let s = Series { name: "loss".into(), colour: [200, 0, 0], points: (0..50).map(|i| (i as f64, 1.0 / (1.0 + i as f64))).collect() };
+        let s = Series {
+            name: "loss".into(),
+            colour: [200, 0, 0],
+            points: (0..50).map(|i| (i as f64, 1.0 / (1.0 + i as f64))).collect(),
+        };
         let pic = render_plot("test", "step", std::slice::from_ref(&s), None);
         let red = pic.rgb.chunks(3).filter(|p| p == &[200, 0, 0]).count();
         assert!(red > 500, "{red} line pixels");
-        assert_eq!(smooth(&[(0.0, 1.0), (1.0, 3.0), (2.0, 5.0)], 2), vec![(0.0, 1.0), (1.0, 2.0), (2.0, 4.0)]);
+        assert_eq!(
+            smooth(&[(0.0, 1.0), (1.0, 3.0), (2.0, 5.0)], 2),
+            vec![(0.0, 1.0), (1.0, 2.0), (2.0, 4.0)]
+        );
     }
 }

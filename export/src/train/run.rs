@@ -104,7 +104,11 @@ fn read_csv(path: &Path, up_to: Option<usize>) -> Result<Vec<Vec<Option<f64>>>> 
     let mut rows = Vec::new();
     for (n, line) in text.lines().enumerate().skip(1) {
         let cells: Vec<Option<f64>> = line.split(',').map(|c| c.parse::<f64>().ok()).collect();
-        let step = cells.first().copied().flatten().ok_or_else(|| Error::format(path, format!("line {}: no step", n + 1)))?;
+        let step = cells
+            .first()
+            .copied()
+            .flatten()
+            .ok_or_else(|| Error::format(path, format!("line {}: no step", n + 1)))?;
         if up_to.is_none_or(|u| step as usize <= u) {
             rows.push(cells);
         }
@@ -132,9 +136,15 @@ pub fn write_plots(run_dir: &Path, state: &LoopState) -> Result<()> {
         .iter()
         .enumerate()
         .filter_map(|(k, name)| {
-            let pts: Vec<(f64, f64)> =
-                rows.iter().filter_map(|r| Some((r.first().copied().flatten()?, r.get(k + 2).copied().flatten()?))).collect();
-            (!pts.is_empty()).then(|| Series { name: name.to_string(), colour: PALETTE[k], points: smooth(&pts, window) })
+            let pts: Vec<(f64, f64)> = rows
+                .iter()
+                .filter_map(|r| Some((r.first().copied().flatten()?, r.get(k + 2).copied().flatten()?)))
+                .collect();
+            (!pts.is_empty()).then(|| Series {
+                name: name.to_string(),
+                colour: PALETTE[k],
+                points: smooth(&pts, window),
+            })
         })
         .collect();
     write_plot(&run_dir.join("loss.png"), "training loss (moving average)", "step", &series, None)?;
@@ -172,7 +182,11 @@ fn validate_and_save(
     if !data.val.is_empty() {
         let report = evaluate(&model.student, &data.val, &data.layout, device)?;
         state.validations.retain(|v| v.step != state.step);
-        state.validations.push(ValidationMetrics { step: state.step, classes: config.student.classes.clone(), report });
+        state.validations.push(ValidationMetrics {
+            step: state.step,
+            classes: config.student.classes.clone(),
+            report,
+        });
         let json = serde_json::to_string_pretty(&state.validations)
             .map_err(|e| Error::Internal(format!("metrics JSON: {e}")))?;
         crate::onnx::write_atomic(&run_dir.join("metrics.json"), json.as_bytes())?;
@@ -200,7 +214,12 @@ pub fn train(config: &TrainConfig, data: &PreparedSet, options: &RunOptions) -> 
             config.validate()?;
             let total_steps = config.total_steps(data.train.len());
             let model = TrainModel::init(config, &device)?;
-            (config.clone(), model, optimizer(config), LoopState { step: 0, total_steps, validations: Vec::new() })
+            (
+                config.clone(),
+                model,
+                optimizer(config),
+                LoopState { step: 0, total_steps, validations: Vec::new() },
+            )
         }
     };
     if let Some(steps) = options.steps {
@@ -209,9 +228,11 @@ pub fn train(config: &TrainConfig, data: &PreparedSet, options: &RunOptions) -> 
     config.save_checked(&run_dir.join(CONFIG_FILE))?;
     let csv_path = run_dir.join("losses.csv");
     write_csv(&csv_path, &read_csv(&csv_path, Some(state.step)).unwrap_or_default())?;
-    let mut csv = std::fs::OpenOptions::new().append(true).open(&csv_path).map_err(|e| Error::io(&csv_path, e))?;
+    let mut csv =
+        std::fs::OpenOptions::new().append(true).open(&csv_path).map_err(|e| Error::io(&csv_path, e))?;
     let loss = config.effective_loss().init();
-    let bar = if options.progress { ProgressBar::new(state.total_steps as u64) } else { ProgressBar::hidden() };
+    let bar =
+        if options.progress { ProgressBar::new(state.total_steps as u64) } else { ProgressBar::hidden() };
     bar.set_style(
         ProgressStyle::with_template("training {bar:30} {pos}/{len} [{elapsed} < {eta}] {msg}")
             .unwrap_or_else(|_| ProgressStyle::default_bar()),
@@ -227,12 +248,20 @@ pub fn train(config: &TrainConfig, data: &PreparedSet, options: &RunOptions) -> 
         model = next;
         state.step += 1;
         writeln!(csv, "{}", csv_row(state.step, lr, &losses)).map_err(|e| Error::io(&csv_path, e))?;
-        let last_miou = state.validations.last().map(|v| format!(" val mIoU {:.1}", 100.0 * v.report.miou)).unwrap_or_default();
-        bar.set_message(format!("loss {:.3} (student {:.3}) lr {lr:.0e}{last_miou}", losses.total, losses.student_seg));
+        let last_miou = state
+            .validations
+            .last()
+            .map(|v| format!(" val mIoU {:.1}", 100.0 * v.report.miou))
+            .unwrap_or_default();
+        bar.set_message(format!(
+            "loss {:.3} (student {:.3}) lr {lr:.0e}{last_miou}",
+            losses.total, losses.student_seg
+        ));
         bar.inc(1);
         let stop = options.stop_after.is_some_and(|s| state.step >= s);
         if state.step % config.val_every == 0 || state.step == state.total_steps || stop {
-            checkpoint = Some(validate_and_save(run_dir, &config, &model, &optim, &mut state, data, &device)?);
+            checkpoint =
+                Some(validate_and_save(run_dir, &config, &model, &optim, &mut state, data, &device)?);
         }
         if stop {
             break;

@@ -44,7 +44,9 @@ impl TrainModel {
 pub fn optimizer(config: &TrainConfig) -> ModuleOptimizer {
     AdamConfig::new()
         .with_weight_decay(Some(burn::optim::decay::WeightDecayConfig::new(config.optim.weight_decay)))
-        .with_grad_clipping(Some(burn::optim::grad_clipping::GradientClippingConfig::Norm(config.optim.grad_clip_norm)))
+        .with_grad_clipping(Some(burn::optim::grad_clipping::GradientClippingConfig::Norm(
+            config.optim.grad_clip_norm,
+        )))
         .init()
 }
 
@@ -73,7 +75,8 @@ impl Batch {
             return Err(Error::InvalidArgument("batch: no sample".into()));
         }
         let cells = layout.rows * layout.cols;
-        let (mut features, mut index, mut labels, mut images) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+        let (mut features, mut index, mut labels, mut images) =
+            (Vec::new(), Vec::new(), Vec::new(), Vec::new());
         for (b, s) in samples.iter().enumerate() {
             layout.check(s)?;
             features.extend_from_slice(&s.point_features);
@@ -84,9 +87,8 @@ impl Batch {
         let n = index.len();
         let b = samples.len();
         let [h, w] = layout.image_size;
-        let images = (layout.cameras > 0).then(|| {
-            Tensor::<5>::from_data(TensorData::new(images, [b, layout.cameras, 3, h, w]), device)
-        });
+        let images = (layout.cameras > 0)
+            .then(|| Tensor::<5>::from_data(TensorData::new(images, [b, layout.cameras, 3, h, w]), device));
         let splat = if layout.cameras > 0 {
             samples.iter().map(|s| layout.splat_index(s, device)).collect()
         } else {
@@ -96,7 +98,10 @@ impl Batch {
             size: b,
             point_features: Tensor::from_data(TensorData::new(features, [n, 15]), device),
             cell_index: Tensor::from_data(TensorData::new(index, [n, 1]), (device, DType::I64)),
-            labels: Tensor::from_data(TensorData::new(labels, [b, layout.rows, layout.cols]), (device, DType::I64)),
+            labels: Tensor::from_data(
+                TensorData::new(labels, [b, layout.rows, layout.cols]),
+                (device, DType::I64),
+            ),
             images,
             splat,
         })
@@ -136,7 +141,11 @@ impl StepLosses {
 /// The feature-distillation levels are the BEV-FPD input, stem and stages of each branch,
 /// resized to the layer3 resolution (the last stage's with fewer than 3 layers).
 pub fn forward_loss(model: &TrainModel, batch: &Batch, loss: &DistillLoss) -> Result<LossTerms> {
-    let s = model.student.forward_with_features(batch.point_features.clone(), batch.cell_index.clone(), batch.size);
+    let s = model.student.forward_with_features(
+        batch.point_features.clone(),
+        batch.cell_index.clone(),
+        batch.size,
+    );
     let mut student_levels = Vec::with_capacity(s.fpd_levels.len() + 1);
     student_levels.push(s.fpd_input.clone());
     student_levels.extend(s.fpd_levels);

@@ -135,7 +135,11 @@ pub fn summarize(config: &TrainConfig) -> Result<Vec<ModuleCost>> {
             params: trainable_params(teacher) - decoder_params,
             macs: camera + fusion,
         });
-        rows.push(ModuleCost { module: "teacher.fpd".into(), params: decoder_params, macs: fpd_macs(config, decoder_in) });
+        rows.push(ModuleCost {
+            module: "teacher.fpd".into(),
+            params: decoder_params,
+            macs: fpd_macs(config, decoder_in),
+        });
     }
     Ok(rows)
 }

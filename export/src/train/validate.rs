@@ -39,7 +39,12 @@ pub fn argmax_labels(logits: Tensor<4>) -> Result<Vec<Vec<u8>>> {
 }
 
 /// Accumulates the student's IoU over `samples` (one frame at a time, in evaluation mode).
-pub fn evaluate(student: &Student, samples: &[PreparedSample], layout: &SampleLayout, device: &Device) -> Result<IouReport> {
+pub fn evaluate(
+    student: &Student,
+    samples: &[PreparedSample],
+    layout: &SampleLayout,
+    device: &Device,
+) -> Result<IouReport> {
     let student = student.valid();
     let inner = device.clone().inner();
     let mut acc = IouAccumulator::new(layout.classes);
