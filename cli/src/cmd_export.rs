@@ -9,7 +9,9 @@ use indicatif::{ProgressBar, ProgressStyle};
 use lidar2map::{Error, Result};
 use lidar2map_export::model::params::trainable_params;
 use lidar2map_export::model::StudentConfig;
-use lidar2map_export::onnx::{export_student, export_untrained, meta_for, write_atomic, CONFIG_FILE};
+use lidar2map_export::onnx::{
+    export_student, export_with_config, meta_for, untrained_student, write_atomic, CONFIG_FILE,
+};
 use lidar2map_export::train::checkpoint::load_student;
 
 /// Arguments of `lidar2map export`.
@@ -62,8 +64,9 @@ pub fn run(args: &ExportArgs) -> Result<()> {
         config.fpd_layers
     ));
     let start = Instant::now();
-    let params = trainable_params(&lidar2map_export::onnx::untrained_student(&config, args.seed)?);
-    let out = export_untrained(&config, args.seed, &args.out)?;
+    let model = untrained_student(&config, args.seed)?;
+    let params = trainable_params(&model);
+    let out = export_with_config(&model, &config, &format!("untrained-seed{}", args.seed), &args.out)?;
     spinner.finish_and_clear();
     let size = |p: &PathBuf| std::fs::metadata(p).map(|m| m.len()).unwrap_or(0);
     println!(

@@ -103,7 +103,18 @@ pub fn untrained_student(config: &StudentConfig, seed: u64) -> Result<Student> {
 /// same config and seed give identical bytes.
 pub fn export_untrained(config: &StudentConfig, seed: u64, out_dir: &Path) -> Result<ExportedModels> {
     let model = untrained_student(config, seed)?;
-    let out = export_student(&model, &meta_for(config, &format!("untrained-seed{seed}")), out_dir)?;
+    export_with_config(&model, config, &format!("untrained-seed{seed}"), out_dir)
+}
+
+/// Exports `model` (built from `config`) with [`meta_for`]`(config, checkpoint)` and writes
+/// the config beside the models as [`CONFIG_FILE`].
+pub fn export_with_config(
+    model: &Student,
+    config: &StudentConfig,
+    checkpoint: &str,
+    out_dir: &Path,
+) -> Result<ExportedModels> {
+    let out = export_student(model, &meta_for(config, checkpoint), out_dir)?;
     let config_path = out_dir.join(CONFIG_FILE);
     write_atomic(&config_path, serde_json::to_string_pretty(config).unwrap_or_default().as_bytes())?;
     Ok(out)
@@ -212,5 +223,22 @@ mod tests {
         meta.classes.pop();
         let e = export_student(&model, &meta, dir.path()).unwrap_err().to_string();
         assert!(e.contains("classes") && e.contains("found 3"), "{e}");
+    }
+
+    #[test]
+    fn burn_onnx_importer_reads_the_export() {
+        // burn-onnx's importer front end rejects the exporter's `Resize` `axes` form; the
+        // full-rank rewrite makes both files importable (a ModelGen build of the FP32 file
+        // was also compiled and matched ONNX Runtime, see the project notes).
+        let dir = tempfile::tempdir().unwrap();
+        let out = export_untrained(&StudentConfig::cpu_small(), 2, dir.path()).unwrap();
+        for path in [&out.fp32, &out.fp16] {
+            let graph = onnx_ir::OnnxGraphBuilder::new()
+                .parse_file(path)
+                .unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+            let names: Vec<&str> = graph.inputs.iter().map(|i| i.name.as_str()).collect();
+            assert_eq!(names, [INPUT_POINT_FEATURES, INPUT_POINT_CELL_INDEX]);
+            assert_eq!(graph.outputs.len(), 1, "{}", path.display());
+        }
     }
 }
