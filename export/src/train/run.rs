@@ -127,10 +127,13 @@ fn write_csv(path: &Path, rows: &[Vec<Option<f64>>]) -> Result<()> {
     crate::onnx::write_atomic(path, text.as_bytes())
 }
 
-/// Writes `loss.png` (smoothed per-step terms) and `miou.png` (validation mIoU per class).
-pub fn write_plots(run_dir: &Path, state: &LoopState) -> Result<()> {
+/// Writes `loss.png` (smoothed per-step terms, each times its weight in `config`, so they add
+/// up to the total) and `miou.png` (validation mIoU per class).
+pub fn write_plots(run_dir: &Path, state: &LoopState, config: &TrainConfig) -> Result<()> {
     let rows = read_csv(&run_dir.join("losses.csv"), None)?;
-    let names = ["total", "student seg", "teacher seg", "feature kd", "logit kd"];
+    let l = config.effective_loss();
+    let weights = [1.0, l.student_seg_weight, l.teacher_seg_weight, l.feature_kd_weight, l.logit_kd_weight];
+    let names = ["total", "student seg", "teacher seg", "feature kd (weighted)", "logit kd (weighted)"];
     let window = (rows.len() / 30).clamp(1, 50);
     let series: Vec<Series> = names
         .iter()
@@ -138,7 +141,9 @@ pub fn write_plots(run_dir: &Path, state: &LoopState) -> Result<()> {
         .filter_map(|(k, name)| {
             let pts: Vec<(f64, f64)> = rows
                 .iter()
-                .filter_map(|r| Some((r.first().copied().flatten()?, r.get(k + 2).copied().flatten()?)))
+                .filter_map(|r| {
+                    Some((r.first().copied().flatten()?, weights[k] * r.get(k + 2).copied().flatten()?))
+                })
                 .collect();
             (!pts.is_empty()).then(|| Series {
                 name: name.to_string(),
@@ -192,7 +197,7 @@ fn validate_and_save(
         crate::onnx::write_atomic(&run_dir.join("metrics.json"), json.as_bytes())?;
     }
     let dir = save_checkpoint(run_dir, config, model, optim, state)?;
-    write_plots(run_dir, state)?;
+    write_plots(run_dir, state, config)?;
     Ok(dir)
 }
 
