@@ -2,6 +2,7 @@
 
 use clap::{Parser, Subcommand};
 
+mod cmd_bench;
 mod cmd_export;
 
 /// LiDAR-only semantic road maps (LiDAR2Map): export, inference and mapping.
@@ -18,12 +19,15 @@ pub struct Cli {
 pub enum Command {
     /// Export the student network to ONNX (FP32 and FP16).
     Export(cmd_export::ExportArgs),
+    /// Measure frames per second, per-stage time and SDK overhead of a model.
+    Bench(cmd_bench::BenchArgs),
 }
 
 fn main() {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Export(args) => cmd_export::run(&args),
+        Command::Bench(args) => cmd_bench::run(&args),
     };
     if let Err(e) = result {
         eprintln!("lidar2map: error [{}]: {e}", e.code() as u32);

@@ -3,6 +3,7 @@
 pub mod conv_bn;
 pub mod fpd;
 pub mod init;
+pub mod macs;
 pub mod params;
 pub mod pillar_net;
 pub mod student;

@@ -53,6 +53,19 @@ impl StudentWidths {
         }
     }
 
+    /// Edge widths for CPUs and small SoCs (chosen by measurement, see [`StudentConfig::edge`]):
+    /// an eighth of the reference in the pillar encoder and the BEV-FPD, 8-channel points.
+    pub fn edge() -> Self {
+        StudentWidths {
+            point: 8,
+            blocks: [8, 16, 32],
+            neck: [24, 16],
+            fpd_stem: 16,
+            fpd_stages: [16, 32, 48, 64, 64, 64],
+            fpd_head: [16, 16],
+        }
+    }
+
     fn all(&self) -> impl Iterator<Item = usize> + '_ {
         [self.point, self.fpd_stem]
             .into_iter()
@@ -104,10 +117,20 @@ impl StudentConfig {
         StudentConfig::new(grid, map_classes(), 3, StudentWidths::cpu_small())
     }
 
-    /// A preset by name: `cpu_small`, `map_setting`, `vehicle_setting_1`, `vehicle_setting_2`.
+    /// The edge student for CPUs and small SoCs: the map setting's 60 m x 30 m extent and 4 map
+    /// classes at 0.5 m (60 x 120 cells, the vehicle setting 2 resolution), [`StudentWidths::edge`]
+    /// and a 3-layer BEV-FPD (about 0.1M parameters, 0.4 GMAC); the choice was measured with
+    /// `lidar2map bench` against the 35 FPS target on 2 CPU cores (2 threads).
+    pub fn edge() -> Self {
+        let grid = GridSpec { resolution_m: 0.5, ..GridSpec::MAP_SETTING };
+        StudentConfig::new(grid, map_classes(), 3, StudentWidths::edge())
+    }
+
+    /// A preset by name: `cpu_small`, `edge`, `map_setting`, `vehicle_setting_1`, `vehicle_setting_2`.
     pub fn preset(name: &str) -> Result<Self> {
         match name {
             "cpu_small" => Ok(Self::cpu_small()),
+            "edge" => Ok(Self::edge()),
             "map_setting" => Ok(Self::map_setting()),
             "vehicle_setting_1" => Ok(Self::vehicle_setting_1()),
             "vehicle_setting_2" => Ok(Self::vehicle_setting_2()),
@@ -181,7 +204,7 @@ impl StudentConfig {
 }
 
 /// Names accepted by [`StudentConfig::preset`].
-pub const PRESETS: [&str; 4] = ["cpu_small", "map_setting", "vehicle_setting_1", "vehicle_setting_2"];
+pub const PRESETS: [&str; 5] = ["cpu_small", "edge", "map_setting", "vehicle_setting_1", "vehicle_setting_2"];
 
 /// The vehicle-segmentation class names.
 pub fn vehicle_classes() -> Vec<String> {

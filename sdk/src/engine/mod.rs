@@ -29,6 +29,7 @@
 //! [`EngineBuilder::with_threads`] intra-op threads.
 
 mod contract;
+mod frame;
 mod io;
 mod pool;
 pub mod provider;
@@ -36,6 +37,7 @@ pub mod runtime;
 
 use std::path::{Path, PathBuf};
 
+pub use frame::{FrameStats, FrameTimings};
 pub use provider::Provider;
 
 use crate::error::{Error, Result};
@@ -135,6 +137,7 @@ impl EngineBuilder {
             threads,
             runtime_library,
             pool: SessionPool::new(sessions)?,
+            pillarizers: frame::PillarizerPool::default(),
         };
         if output_shape == contract::OutputShape::Dynamic {
             // The graph leaves some output dimensions open: check them on a one-point run.
@@ -177,6 +180,7 @@ pub struct Engine {
     threads: Option<usize>,
     runtime_library: PathBuf,
     pool: SessionPool,
+    pillarizers: frame::PillarizerPool,
 }
 
 impl Engine {

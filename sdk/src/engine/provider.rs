@@ -57,7 +57,7 @@ impl std::fmt::Display for Provider {
 /// # Errors
 /// [`Error::Provider`] when the provider is not compiled in (naming the feature) or ONNX
 /// Runtime refuses to register it (e.g. a CPU-only library).
-pub(crate) fn register(builder: &mut SessionBuilder, provider: Provider) -> Result<()> {
+pub fn register(builder: &mut SessionBuilder, provider: Provider) -> Result<()> {
     match provider {
         Provider::Cpu => {
             let _ = builder;
