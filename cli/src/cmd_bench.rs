@@ -9,7 +9,9 @@ use std::time::{Duration, Instant};
 use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
 use lidar2map::engine::{runtime, Engine, Provider};
-use lidar2map::model_meta::{ModelMeta, Precision, INPUT_POINT_CELL_INDEX, INPUT_POINT_FEATURES, POINT_FEATURES};
+use lidar2map::model_meta::{
+    ModelMeta, Precision, INPUT_POINT_CELL_INDEX, INPUT_POINT_FEATURES, POINT_FEATURES,
+};
 use lidar2map::pillars::Pillars;
 use lidar2map::points::{read_points, Point, PointFormat};
 use lidar2map::{Error, Result};
@@ -220,9 +222,11 @@ fn bare_run(session: &mut Session, meta: &ModelMeta, pillars: &Pillars) -> Resul
     let index = TensorRef::from_array_view(([n, 1usize], pillars.cell_index.as_slice())).map_err(err)?;
     let elapsed = match meta.precision {
         Precision::Fp32 => {
-            let features = TensorRef::from_array_view(([n, width], pillars.features.as_slice())).map_err(err)?;
+            let features =
+                TensorRef::from_array_view(([n, width], pillars.features.as_slice())).map_err(err)?;
             let t = Instant::now();
-            let out = session.run(ort::inputs![INPUT_POINT_FEATURES => features, INPUT_POINT_CELL_INDEX => index]);
+            let out =
+                session.run(ort::inputs![INPUT_POINT_FEATURES => features, INPUT_POINT_CELL_INDEX => index]);
             let elapsed = t.elapsed();
             out.map_err(err)?;
             elapsed
@@ -231,7 +235,8 @@ fn bare_run(session: &mut Session, meta: &ModelMeta, pillars: &Pillars) -> Resul
             let halves: Vec<half::f16> = pillars.features.iter().map(|&v| half::f16::from_f32(v)).collect();
             let features = Tensor::from_array(([n, width], halves)).map_err(err)?;
             let t = Instant::now();
-            let out = session.run(ort::inputs![INPUT_POINT_FEATURES => features, INPUT_POINT_CELL_INDEX => index]);
+            let out =
+                session.run(ort::inputs![INPUT_POINT_FEATURES => features, INPUT_POINT_CELL_INDEX => index]);
             let elapsed = t.elapsed();
             out.map_err(err)?;
             elapsed
@@ -393,11 +398,33 @@ impl Report<'_> {
     fn print(&self) {
         let s = &self.stages;
         let ms = |v: f64| format!("{:9.2} ms", v * 1e3);
-        println!("model      {} ({:?}, {} x {} cells at {} m)", self.model.display(), self.meta.precision, self.meta.grid.rows(), self.meta.grid.cols(), self.meta.grid.resolution_m);
-        println!("machine    {}, {} cores, load average {}", self.machine.cpu, self.machine.cores, self.machine.load_average);
-        println!("runtime    {} (expected {}), provider {}, threads {}", self.machine.ort_build, runtime::ORT_VERSION, self.provider, self.threads.map_or("default".to_string(), |t| t.to_string()));
-        println!("input      {}: {} points given, {} fed to the model", self.points_source, self.points_given, self.points_fed);
-        println!("frames     {} timed after {} warm-up (medians); model load {:.2} s", self.frames, self.warmup, self.load_s);
+        println!(
+            "model      {} ({:?}, {} x {} cells at {} m)",
+            self.model.display(),
+            self.meta.precision,
+            self.meta.grid.rows(),
+            self.meta.grid.cols(),
+            self.meta.grid.resolution_m
+        );
+        println!(
+            "machine    {}, {} cores, load average {}",
+            self.machine.cpu, self.machine.cores, self.machine.load_average
+        );
+        println!(
+            "runtime    {} (expected {}), provider {}, threads {}",
+            self.machine.ort_build,
+            runtime::ORT_VERSION,
+            self.provider,
+            self.threads.map_or("default".to_string(), |t| t.to_string())
+        );
+        println!(
+            "input      {}: {} points given, {} fed to the model",
+            self.points_source, self.points_given, self.points_fed
+        );
+        println!(
+            "frames     {} timed after {} warm-up (medians); model load {:.2} s",
+            self.frames, self.warmup, self.load_s
+        );
         println!();
         let verdict = if self.fps() >= TARGET_FPS { "meets" } else { "below" };
         println!("FPS        {:9.2}   ({verdict} the {TARGET_FPS} FPS target)", self.fps());
@@ -416,8 +443,12 @@ impl Report<'_> {
             None => println!("SDK overhead     not measured (--no-bare)"),
         }
         match (self.gflops, self.achieved_gflops_per_s()) {
-            (Some(g), Some(r)) => println!("model            {g:.2} GFLOP per frame (2 x MACs), {r:.1} GFLOP/s achieved in the run"),
-            _ => println!("model            GFLOPs unknown (no student config in the metadata's train_config)"),
+            (Some(g), Some(r)) => println!(
+                "model            {g:.2} GFLOP per frame (2 x MACs), {r:.1} GFLOP/s achieved in the run"
+            ),
+            _ => {
+                println!("model            GFLOPs unknown (no student config in the metadata's train_config)")
+            }
         }
         match self.peak_memory_kib {
             Some(k) => println!("peak memory      {:.1} MiB (VmHWM)", k as f64 / 1024.0),

@@ -164,7 +164,7 @@ mod tests {
             c
         }] {
             let model = config.init(&device).unwrap();
-            assert_eq!(student_cost(&config, 1000).params, trainable_params(&model) as u64, "{config:?}");
+            assert_eq!(student_cost(&config, 1000).params(), trainable_params(&model) as u64, "{config:?}");
         }
     }
 

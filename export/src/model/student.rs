@@ -119,7 +119,7 @@ impl StudentConfig {
 
     /// The edge student for CPUs and small SoCs: the map setting's 60 m x 30 m extent and 4 map
     /// classes at 0.5 m (60 x 120 cells, the vehicle setting 2 resolution), [`StudentWidths::edge`]
-    /// and a 3-layer BEV-FPD (about 0.1M parameters, 0.4 GMAC); the choice was measured with
+    /// and a 3-layer BEV-FPD (about 0.21M parameters, 0.41 GMAC per frame); the choice was measured with
     /// `lidar2map bench` against the 35 FPS target on 2 CPU cores (2 threads).
     pub fn edge() -> Self {
         let grid = GridSpec { resolution_m: 0.5, ..GridSpec::MAP_SETTING };
