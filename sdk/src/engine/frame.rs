@@ -72,7 +72,7 @@ pub(crate) fn trim_points(points_in_ego: &[Point], max_points: usize) -> Cow<'_,
     if points_in_ego.len() <= max_points {
         return Cow::Borrowed(points_in_ego);
     }
-    let sorted = points_in_ego.windows(2).all(|w| !(w[1].time_lag_s < w[0].time_lag_s));
+    let sorted = points_in_ego.windows(2).all(|w| w[1].time_lag_s.partial_cmp(&w[0].time_lag_s) != Some(std::cmp::Ordering::Less));
     if sorted {
         return Cow::Borrowed(&points_in_ego[..max_points]);
     }
