@@ -5,6 +5,7 @@ use std::process::ExitCode;
 use clap::{Parser, Subcommand};
 
 mod cmd_ablate;
+mod cmd_bench;
 mod cmd_export;
 mod cmd_generate;
 mod cmd_infer;
@@ -30,6 +31,8 @@ enum Command {
     Export(cmd_export::ExportArgs),
     /// Run a student model on one LiDAR sweep and draw the local map (PNG).
     Infer(cmd_infer::InferArgs),
+    /// Measure frames per second, per-stage time and SDK overhead of a model.
+    Bench(cmd_bench::BenchArgs),
 }
 
 fn main() -> ExitCode {
@@ -40,6 +43,7 @@ fn main() -> ExitCode {
         Command::Ablate(args) => cmd_ablate::run(&args),
         Command::Export(args) => cmd_export::run(&args),
         Command::Infer(args) => cmd_infer::run(&args),
+        Command::Bench(args) => cmd_bench::run(&args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
