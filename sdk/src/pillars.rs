@@ -42,11 +42,12 @@
 //!   NaN or infinite; such points are dropped before the grid test and counted apart.
 //!
 //! # Performance
-//! Three passes: (1) bin eight points at a time (branch-free, so the compiler vectorises the
-//! division and the grid test) and add each kept point to its cell's 16-byte accumulator;
-//! (2) turn the touched cells' sums into centroids; (3) write the 15 columns. Accumulators are
+//! Two passes. Pass 1 bins eight points at a time (branch-free, so the compiler vectorises the
+//! division and the grid test), adds each kept point to its cell's 16-byte accumulator and
+//! lists it. Pass 2 walks the kept points in order, turns a cell's sums into its centroid the
+//! first time one of its points comes up, and writes the 15 columns. Accumulators are
 //! touched sparsely and reset only where touched; there is no hashing and, once the buffers
-//! have grown to the largest frame seen, no allocation. One thread on purpose: pass 3 is bound
+//! have grown to the largest frame seen, no allocation. One thread on purpose: pass 2 is bound
 //! by memory bandwidth (68 bytes written per kept point), and a second core does more good
 //! running the next frame's pillarization beside this frame's inference. Measured in
 //! `benches/benches/pillarize.rs`.
@@ -66,6 +67,12 @@ pub const MAX_GRID_CELLS: usize = 1 << 26;
 
 /// The most cells along one axis a [`Pillarizer`] accepts (binning uses exact f32 integers).
 pub const MAX_GRID_CELLS_PER_AXIS: usize = 1 << 22;
+
+/// The most points one run accepts (2^31 − 1: a cell's point count keeps its top bit free).
+pub const MAX_POINTS: usize = (1 << 31) - 1;
+
+/// Set in [`CellAccumulator::count`] once the cell's sums have become its centroid.
+const FINALISED: u32 = 1 << 31;
 
 /// Points binned together (one pass-1 batch).
 const LANES: usize = 8;
@@ -134,8 +141,8 @@ impl Pillars {
         self.features.get(start..start.checked_add(NUM_POINT_FEATURES)?)
     }
 
-    /// Resets the counts; the buffers keep their contents until pass 3 resizes them (clearing
-    /// them here would make pass 3 zero-fill the whole feature buffer again on every frame).
+    /// Resets the counts; the buffers keep their contents until pass 2 resizes them (clearing
+    /// them here would make pass 2 zero-fill the whole feature buffer again on every frame).
     fn reset_counts(&mut self, points_in: usize) {
         self.num_pillars = 0;
         self.stats = PillarStats { points_in, ..PillarStats::default() };
@@ -143,7 +150,7 @@ impl Pillars {
 }
 
 /// Per-cell accumulator. During pass 1 `x, y, z` hold sums of offsets from the cell centre;
-/// after pass 2 they hold the centroid. All zero between runs.
+/// once `count` has [`FINALISED`] set they hold the centroid. All zero between runs.
 #[derive(Clone, Copy, Debug, Default)]
 #[repr(C, align(16))]
 struct CellAccumulator {
@@ -153,7 +160,7 @@ struct CellAccumulator {
     z: f32,
 }
 
-/// What pass 1 keeps of a point for pass 3.
+/// What pass 1 keeps of a point for pass 2.
 #[derive(Clone, Copy, Debug, Default)]
 struct KeptPoint {
     /// Index in the input.
@@ -189,7 +196,6 @@ struct Binning {
 #[derive(Clone, Copy, Debug, Default)]
 struct BinCounts {
     kept: usize,
-    touched: usize,
     non_finite: usize,
     outside: usize,
 }
@@ -202,7 +208,7 @@ pub struct Pillarizer {
     binning: Binning,
     /// `grid.cells()` accumulators, then `LANES` scratch ones.
     cells: Vec<CellAccumulator>,
-    /// Cells touched in this run (the first `BinCounts::touched` entries are valid).
+    /// Cells touched in this run (the first `num_pillars` entries are valid).
     touched: Vec<u32>,
     /// Kept points of this run (the first `BinCounts::kept` entries are valid).
     kept: Vec<KeptPoint>,
@@ -254,7 +260,7 @@ impl Pillarizer {
     /// Pillarizes `points_in_ego` into the pillarizer's own buffer and returns it.
     ///
     /// Errors: [`Error::InvalidArgument`] when no point is kept (empty input, or every point
-    /// non-finite or outside the grid), naming the counts; or more than `u32::MAX` points.
+    /// non-finite or outside the grid), naming the counts; or more than [`MAX_POINTS`] points.
     pub fn run(&mut self, points_in_ego: &[Point]) -> Result<&Pillars> {
         let mut out = std::mem::take(&mut self.out);
         let result = self.run_into(points_in_ego, &mut out);
@@ -289,16 +295,13 @@ impl Pillarizer {
     }
 
     fn pillarize(&mut self, points_in_ego: &[Point], out: &mut Pillars) -> Result<()> {
-        if points_in_ego.len() > u32::MAX as usize {
+        if points_in_ego.len() > MAX_POINTS {
             return Err(Error::InvalidArgument(format!(
-                "pillarize: {} points, at most {} supported",
-                points_in_ego.len(),
-                u32::MAX
+                "pillarize: {} points, at most {MAX_POINTS} supported",
+                points_in_ego.len()
             )));
         }
         let counts = self.bin_and_accumulate(points_in_ego);
-        // `num_pillars` first, so `run_into` resets the touched cells even on error.
-        out.num_pillars = counts.touched;
         out.stats.kept = counts.kept;
         out.stats.dropped_non_finite = counts.non_finite;
         out.stats.dropped_outside_grid = counts.outside;
@@ -317,25 +320,27 @@ impl Pillarizer {
                 grid.z_max_m
             )));
         }
-
-        // Pass 2: centroids of the touched cells.
-        let b = self.binning;
-        let cols = grid.cols();
-        for &cell in self.touched.iter().take(counts.touched) {
-            let cell = cell as usize;
-            let (cx, cy) = grid.cell_centre_m(cell / cols, cell % cols);
-            let acc = self.cells.get_mut(cell).ok_or_else(|| cell_out_of_range(cell, grid))?;
-            let n = acc.count as f32;
-            acc.x = cx + acc.x / n;
-            acc.y = cy + acc.y / n;
-            acc.z = b.z_centre_m + acc.z / n;
-        }
-
-        // Pass 3: the 15 columns, in input order.
         out.features.resize(counts.kept * NUM_POINT_FEATURES, 0.0);
         out.cell_index.resize(counts.kept, 0);
-        let kept = self.kept.get(..counts.kept).unwrap_or_default();
+        let written = self.write_features(points_in_ego, counts.kept, out);
+        if written.is_err() {
+            // Cells touched in pass 1 may not all be listed yet: reset them all (never
+            // happens; an internal error).
+            self.cells.fill(CellAccumulator::default());
+        }
+        written
+    }
+
+    /// Pass 2: turns each cell's sums into its centroid the first time one of its points
+    /// comes up (listing the cell in `touched`), and writes the 15 columns of every kept
+    /// point, in input order.
+    fn write_features(&mut self, points_in_ego: &[Point], kept: usize, out: &mut Pillars) -> Result<()> {
+        let grid = &self.grid;
+        let b = self.binning;
+        let cols = grid.cols();
+        let kept = self.kept.get(..kept).unwrap_or_default();
         let rows = out.features.chunks_exact_mut(NUM_POINT_FEATURES).zip(out.cell_index.iter_mut());
+        let mut pillars = 0;
         for (kp, (row, cell_index)) in kept.iter().zip(rows) {
             let p = points_in_ego.get(kp.src as usize).ok_or_else(|| {
                 Error::Internal(format!(
@@ -344,15 +349,29 @@ impl Pillarizer {
                     points_in_ego.len()
                 ))
             })?;
-            let acc =
-                *self.cells.get(kp.cell as usize).ok_or_else(|| cell_out_of_range(kp.cell as usize, grid))?;
+            let cell = kp.cell as usize;
+            let acc = self.cells.get_mut(cell).ok_or_else(|| cell_out_of_range(cell, grid))?;
+            if acc.count & FINALISED == 0 {
+                let (cx, cy) = grid.cell_centre_m(cell / cols, cell % cols);
+                let n = acc.count as f32;
+                acc.x = cx + acc.x / n;
+                acc.y = cy + acc.y / n;
+                acc.z = b.z_centre_m + acc.z / n;
+                acc.count |= FINALISED;
+                if let Some(slot) = self.touched.get_mut(pillars) {
+                    *slot = kp.cell;
+                }
+                pillars += 1;
+                out.num_pillars = pillars;
+            }
+            let acc = *acc;
             row.copy_from_slice(&[
                 p.x_m,
                 p.y_m,
                 p.z_m,
                 p.intensity,
                 p.time_lag_s,
-                acc.count as f32,
+                (acc.count & !FINALISED) as f32,
                 p.x_m - acc.x,
                 p.y_m - acc.y,
                 p.z_m - acc.z,
@@ -368,54 +387,64 @@ impl Pillarizer {
         Ok(())
     }
 
-    /// Pass 1: bins every point, adds the kept ones to their cells' accumulators, records
-    /// the kept points and the newly touched cells.
+    /// Pass 1: bins every point, adds the kept ones to their cells' accumulators and
+    /// records them.
     fn bin_and_accumulate(&mut self, points_in_ego: &[Point]) -> BinCounts {
         // Room for a whole batch past the last kept point: a batch writes a slot per lane.
         let room = points_in_ego.len() + LANES;
         if self.kept.len() < room {
             self.kept.resize(room, KeptPoint::default());
         }
-        if self.touched.len() < room {
-            self.touched.resize(room, 0);
+        if self.touched.len() < points_in_ego.len() {
+            self.touched.resize(points_in_ego.len(), 0);
         }
         let mut counts = BinCounts::default();
+        let mut non_finite = [0u32; LANES];
         let (batches, rest) = points_in_ego.as_chunks::<LANES>();
         for (i, batch) in batches.iter().enumerate() {
-            self.bin_batch(batch, LANES, (i * LANES) as u32, &mut counts);
+            self.bin_batch(batch, (i * LANES) as u32, &mut counts, &mut non_finite);
         }
         if !rest.is_empty() {
-            let mut batch = [Point::default(); LANES];
+            // Pad with non-finite points, which are never kept, and take them off the count.
+            let pad = Point { x_m: f32::NAN, ..Point::default() };
+            let mut batch = [pad; LANES];
             for (slot, p) in batch.iter_mut().zip(rest) {
                 *slot = *p;
             }
-            self.bin_batch(&batch, rest.len(), (batches.len() * LANES) as u32, &mut counts);
+            self.bin_batch(&batch, (batches.len() * LANES) as u32, &mut counts, &mut non_finite);
         }
+        let padding = (LANES - rest.len()) % LANES;
+        counts.non_finite = non_finite.iter().map(|&n| n as usize).sum::<usize>() - padding;
+        counts.outside = points_in_ego.len() - counts.kept - counts.non_finite;
         counts
     }
 
-    /// Bins the first `live` points of `batch`, whose first point has input index `first`.
+    /// Bins the points of `batch`, whose first point has input index `first`; counts the
+    /// non-finite ones per lane in `non_finite`.
     #[inline(always)]
-    fn bin_batch(&mut self, batch: &[Point; LANES], live: usize, first: u32, counts: &mut BinCounts) {
+    fn bin_batch(
+        &mut self,
+        batch: &[Point; LANES],
+        first: u32,
+        counts: &mut BinCounts,
+        non_finite: &mut [u32; LANES],
+    ) {
         let b = self.binning;
         let mut cell = [0u32; LANES];
         let mut dx_m = [0f32; LANES];
         let mut dy_m = [0f32; LANES];
-        let mut finite = [false; LANES];
-        let mut inside = [false; LANES];
+        let mut valid = [false; LANES];
         // Branch-free, lane by lane, so that it vectorises.
         for j in 0..LANES {
             let p = &batch[j];
-            finite[j] = p.x_m.is_finite()
-                & p.y_m.is_finite()
-                & p.z_m.is_finite()
-                & p.intensity.is_finite()
-                & p.time_lag_s.is_finite();
+            // 0 * v is 0 for a finite v and NaN for an infinite or NaN one.
+            let finite =
+                p.x_m * 0.0 + p.y_m * 0.0 + p.z_m * 0.0 + p.intensity * 0.0 + p.time_lag_s * 0.0 == 0.0;
             let c = (p.x_m - b.x_min_m) / b.resolution_m;
             let r = (p.y_m - b.y_min_m) / b.resolution_m;
             // floor(c) in [0, cols) exactly when c in [0, cols): as GridSpec::cell_of, which
             // also tests the upper bounds explicitly.
-            inside[j] = (p.z_m >= b.z_min_m)
+            let inside = (p.z_m >= b.z_min_m)
                 & (p.z_m < b.z_max_m)
                 & (p.x_m < b.x_max_m)
                 & (p.y_m < b.y_max_m)
@@ -423,25 +452,20 @@ impl Pillarizer {
                 & (c < b.cols_f)
                 & (r >= 0.0)
                 & (r < b.rows_f);
-            let (col_f, col) = floor_below_2_pow_23(if inside[j] { c } else { 0.0 });
-            let (row_f, row) = floor_below_2_pow_23(if inside[j] { r } else { 0.0 });
-            let valid = finite[j] & inside[j] & (j < live);
-            cell[j] = if valid { row * b.cols + col } else { b.first_dummy_cell + j as u32 };
+            let (col_f, col) = floor_below_2_pow_23(if inside { c } else { 0.0 });
+            let (row_f, row) = floor_below_2_pow_23(if inside { r } else { 0.0 });
+            valid[j] = finite & inside;
+            cell[j] = if valid[j] { row * b.cols + col } else { b.first_dummy_cell + j as u32 };
+            non_finite[j] += u32::from(!finite);
             // As GridSpec::cell_centre_m (col_f is the exact f32 of col).
             dx_m[j] = p.x_m - (b.x_min_m + (col_f + 0.5) * b.resolution_m);
             dy_m[j] = p.y_m - (b.y_min_m + (row_f + 0.5) * b.resolution_m);
         }
         for j in 0..LANES {
-            let live_j = j < live;
-            let valid = finite[j] & inside[j] & live_j;
             let dz_m = batch[j].z_m - b.z_centre_m;
             // `cell` is in range by construction (a grid cell or a scratch one); `get_mut`
             // keeps that a checked fact rather than a panic.
             if let Some(acc) = self.cells.get_mut(cell[j] as usize) {
-                if let Some(slot) = self.touched.get_mut(counts.touched) {
-                    *slot = cell[j];
-                }
-                counts.touched += usize::from(valid & (acc.count == 0));
                 acc.count = acc.count.wrapping_add(1);
                 acc.x += dx_m[j];
                 acc.y += dy_m[j];
@@ -450,9 +474,7 @@ impl Pillarizer {
             if let Some(slot) = self.kept.get_mut(counts.kept) {
                 *slot = KeptPoint { src: first + j as u32, cell: cell[j], dx_m: dx_m[j], dy_m: dy_m[j] };
             }
-            counts.kept += usize::from(valid);
-            counts.non_finite += usize::from(!finite[j] & live_j);
-            counts.outside += usize::from(finite[j] & !inside[j] & live_j);
+            counts.kept += usize::from(valid[j]);
         }
     }
 }
