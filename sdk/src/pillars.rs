@@ -421,6 +421,11 @@ impl Pillarizer {
 
     /// Bins the points of `batch`, whose first point has input index `first`; counts the
     /// non-finite ones per lane in `non_finite`.
+    ///
+    /// Written so that it vectorises even without MIR inlining (which incremental builds
+    /// turn off, and without which an `if` here stays a branch): the batch is first copied
+    /// into per-channel lane arrays, then each step is a plain loop over lanes using masks,
+    /// not `if`s, and only `as` casts.
     #[inline(always)]
     fn bin_batch(
         &mut self,
@@ -430,51 +435,63 @@ impl Pillarizer {
         non_finite: &mut [u32; LANES],
     ) {
         let b = self.binning;
+        let mut x = [0f32; LANES];
+        let mut y = [0f32; LANES];
+        let mut z = [0f32; LANES];
+        // 0 * v is 0 for a finite v and NaN for an infinite or NaN one.
+        let mut zero_if_finite = [0f32; LANES];
+        for (j, p) in batch.iter().enumerate() {
+            x[j] = p.x_m;
+            y[j] = p.y_m;
+            z[j] = p.z_m;
+            zero_if_finite[j] =
+                p.x_m * 0.0 + p.y_m * 0.0 + p.z_m * 0.0 + p.intensity * 0.0 + p.time_lag_s * 0.0;
+        }
         let mut cell = [0u32; LANES];
         let mut dx_m = [0f32; LANES];
         let mut dy_m = [0f32; LANES];
-        let mut valid = [false; LANES];
-        // Branch-free, lane by lane, so that it vectorises.
+        let mut valid = [0u32; LANES];
         for j in 0..LANES {
-            let p = &batch[j];
-            // 0 * v is 0 for a finite v and NaN for an infinite or NaN one.
-            let finite =
-                p.x_m * 0.0 + p.y_m * 0.0 + p.z_m * 0.0 + p.intensity * 0.0 + p.time_lag_s * 0.0 == 0.0;
-            let c = (p.x_m - b.x_min_m) / b.resolution_m;
-            let r = (p.y_m - b.y_min_m) / b.resolution_m;
+            let finite = zero_if_finite[j] == 0.0;
+            let c = (x[j] - b.x_min_m) / b.resolution_m;
+            let r = (y[j] - b.y_min_m) / b.resolution_m;
             // floor(c) in [0, cols) exactly when c in [0, cols): as GridSpec::cell_of, which
             // also tests the upper bounds explicitly.
-            let inside = (p.z_m >= b.z_min_m)
-                & (p.z_m < b.z_max_m)
-                & (p.x_m < b.x_max_m)
-                & (p.y_m < b.y_max_m)
+            let inside = (z[j] >= b.z_min_m)
+                & (z[j] < b.z_max_m)
+                & (x[j] < b.x_max_m)
+                & (y[j] < b.y_max_m)
                 & (c >= 0.0)
                 & (c < b.cols_f)
                 & (r >= 0.0)
                 & (r < b.rows_f);
-            let (col_f, col) = floor_below_2_pow_23(if inside { c } else { 0.0 });
-            let (row_f, row) = floor_below_2_pow_23(if inside { r } else { 0.0 });
-            valid[j] = finite & inside;
-            cell[j] = if valid[j] { row * b.cols + col } else { b.first_dummy_cell + j as u32 };
-            non_finite[j] += u32::from(!finite);
+            // All-ones where inside (resp. kept), by masks rather than `if`s.
+            let inside_mask = (inside as u32).wrapping_neg();
+            let keep = (finite & inside) as u32;
+            let keep_mask = keep.wrapping_neg();
+            // c and r where inside, else 0.0, so the floor below stays in its range.
+            let (col_f, col) = floor_below_2_pow_23(f32::from_bits(c.to_bits() & inside_mask));
+            let (row_f, row) = floor_below_2_pow_23(f32::from_bits(r.to_bits() & inside_mask));
+            valid[j] = keep;
+            cell[j] = ((row * b.cols + col) & keep_mask) | ((b.first_dummy_cell + j as u32) & !keep_mask);
+            non_finite[j] += (!finite) as u32;
             // As GridSpec::cell_centre_m (col_f is the exact f32 of col).
-            dx_m[j] = p.x_m - (b.x_min_m + (col_f + 0.5) * b.resolution_m);
-            dy_m[j] = p.y_m - (b.y_min_m + (row_f + 0.5) * b.resolution_m);
+            dx_m[j] = x[j] - (b.x_min_m + (col_f + 0.5) * b.resolution_m);
+            dy_m[j] = y[j] - (b.y_min_m + (row_f + 0.5) * b.resolution_m);
         }
         for j in 0..LANES {
-            let dz_m = batch[j].z_m - b.z_centre_m;
             // `cell` is in range by construction (a grid cell or a scratch one); `get_mut`
             // keeps that a checked fact rather than a panic.
             if let Some(acc) = self.cells.get_mut(cell[j] as usize) {
                 acc.count = acc.count.wrapping_add(1);
                 acc.x += dx_m[j];
                 acc.y += dy_m[j];
-                acc.z += dz_m;
+                acc.z += z[j] - b.z_centre_m;
             }
             if let Some(slot) = self.kept.get_mut(counts.kept) {
                 *slot = KeptPoint { src: first + j as u32, cell: cell[j], dx_m: dx_m[j], dy_m: dy_m[j] };
             }
-            counts.kept += usize::from(valid[j]);
+            counts.kept += valid[j] as usize;
         }
     }
 }
@@ -487,9 +504,11 @@ impl Pillarizer {
 fn floor_below_2_pow_23(v: f32) -> (f32, u32) {
     let t = v + TWO_POW_23;
     let nearest = t - TWO_POW_23;
-    let above = nearest > v;
-    let int = t.to_bits().wrapping_sub(TWO_POW_23.to_bits()).wrapping_sub(u32::from(above));
-    (if above { nearest - 1.0 } else { nearest }, int)
+    let above = (nearest > v) as u32;
+    // 1.0 where it rounded up, else 0.0, by a mask rather than a select (which the x86
+    // back end may turn into an unpredictable branch in scalar code).
+    let one_if_above = f32::from_bits(1.0f32.to_bits() & above.wrapping_neg());
+    (nearest - one_if_above, t.to_bits().wrapping_sub(TWO_POW_23.to_bits()).wrapping_sub(above))
 }
 
 fn cell_out_of_range(cell: usize, grid: &GridSpec) -> Error {
