@@ -48,8 +48,9 @@
 //! first time one of its points comes up, and writes the 15 columns. Accumulators are
 //! touched sparsely and reset only where touched; there is no hashing and, once the buffers
 //! have grown to the largest frame seen, no allocation. One thread on purpose: pass 2 is bound
-//! by memory bandwidth (68 bytes written per kept point), and a second core does more good
-//! running the next frame's pillarization beside this frame's inference. Measured in
+//! by memory bandwidth (68 bytes written per kept point; splitting it over two threads saved
+//! about 0.1 ms of 1.2 ms on the 2-core development machine), and a second core does more
+//! good running the next frame's pillarization beside this frame's inference. Measured in
 //! `benches/benches/pillarize.rs`.
 
 use crate::error::{Error, Result};
