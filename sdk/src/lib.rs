@@ -8,6 +8,7 @@
 
 pub mod engine;
 pub mod error;
+pub mod global_map;
 pub mod grid;
 pub mod local_map;
 pub mod metrics;

@@ -63,14 +63,11 @@ fn exported_models_load_with_their_metadata() {
 fn a_file_that_is_not_onnx_is_refused() {
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("points.onnx");
-    std::fs::copy(
-        Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared/data/pcd/251370668.pcd"),
-        &path,
-    )
-    .unwrap_or_else(|_| {
-        std::fs::write(&path, vec![7u8; 4096]).unwrap();
-        0
-    });
+    std::fs::copy(Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared/data/pcd/251370668.pcd"), &path)
+        .unwrap_or_else(|_| {
+            std::fs::write(&path, vec![7u8; 4096]).unwrap();
+            0
+        });
     let e = Engine::builder(&path).commit().unwrap_err();
     assert_eq!(e.code(), ErrorCode::Model, "{e}");
     assert!(e.to_string().contains("points.onnx"), "{e}");
@@ -85,7 +82,12 @@ fn a_model_without_metadata_is_refused_naming_the_key() {
     let e = Engine::builder(&path).commit().unwrap_err();
     assert_eq!(e.code(), ErrorCode::ModelMismatch, "{e}");
     let msg = e.to_string();
-    assert!(msg.contains("no-metadata.onnx") && msg.contains("lidar2map.format_version") && msg.contains("missing"), "{msg}");
+    assert!(
+        msg.contains("no-metadata.onnx")
+            && msg.contains("lidar2map.format_version")
+            && msg.contains("missing"),
+        "{msg}"
+    );
 }
 
 #[test]
@@ -141,7 +143,8 @@ fn scratch_fp16_close_to_fp32_and_threads_agree() {
     let max = a.iter().zip(&b).map(|(x, y)| (x - y).abs()).fold(0f32, f32::max);
     let scale = a.iter().map(|x| x.abs()).fold(0f32, f32::max);
     println!("fp16 vs fp32: max abs diff {max}, max |logit| {scale}");
-    let shared = std::sync::Arc::new(Engine::builder(&models.fp32).with_sessions(2).with_threads(1).commit().unwrap());
+    let shared =
+        std::sync::Arc::new(Engine::builder(&models.fp32).with_sessions(2).with_threads(1).commit().unwrap());
     let handles: Vec<_> = (0..4)
         .map(|_| {
             let (e, f, i) = (shared.clone(), f.clone(), i.clone());
@@ -161,6 +164,17 @@ fn scratch_render() {
     let (f, i) = scratch_inputs(20000, e.meta().grid.cells());
     let logits = e.run_model_inputs(&f, &i).unwrap();
     let m = LocalMap::from_logits(e.meta().grid, e.meta().classes.clone(), &logits).unwrap();
-    let pts: Vec<lidar2map::points::Point> = (0..3000).map(|k| { let a = k as f32 * 0.01; lidar2map::points::Point { x_m: 25.0 * a.cos(), y_m: 12.0 * a.sin(), z_m: 0.0, intensity: 0.0, time_lag_s: 0.0 } }).collect();
+    let pts: Vec<lidar2map::points::Point> = (0..3000)
+        .map(|k| {
+            let a = k as f32 * 0.01;
+            lidar2map::points::Point {
+                x_m: 25.0 * a.cos(),
+                y_m: 12.0 * a.sin(),
+                z_m: 0.0,
+                intensity: 0.0,
+                time_lag_s: 0.0,
+            }
+        })
+        .collect();
     lidar2map::render::render_local_map(&m, Some(&pts)).save_png("/tmp/engine-scratch.png").unwrap();
 }

@@ -114,14 +114,19 @@ impl EngineBuilder {
             })
         });
 
-        let (first, provider, fallback_reason) = match create_session(&env, &path, &bytes, threads, self.provider) {
-            Ok(s) => (s, self.provider, None),
-            Err(e) if self.fallback && self.provider != Provider::Cpu && e.code() == crate::ErrorCode::Provider => {
-                let s = create_session(&env, &path, &bytes, threads, Provider::Cpu)?;
-                (s, Provider::Cpu, Some(e.to_string()))
-            }
-            Err(e) => return Err(e),
-        };
+        let (first, provider, fallback_reason) =
+            match create_session(&env, &path, &bytes, threads, self.provider) {
+                Ok(s) => (s, self.provider, None),
+                Err(e)
+                    if self.fallback
+                        && self.provider != Provider::Cpu
+                        && e.code() == crate::ErrorCode::Provider =>
+                {
+                    let s = create_session(&env, &path, &bytes, threads, Provider::Cpu)?;
+                    (s, Provider::Cpu, Some(e.to_string()))
+                }
+                Err(e) => return Err(e),
+            };
         let meta = contract::read_meta(&path, &first)?;
         let output_shape = contract::check_io(&path, &first, &meta)?;
         let mut sessions = vec![first];
@@ -250,7 +255,9 @@ impl Engine {
     /// [`Error::ModelMismatch`] for an output that differs from the metadata.
     pub fn run_model_inputs(&self, point_features: &[f32], point_cell_index: &[i64]) -> Result<Vec<f32>> {
         io::check_inputs(point_features, point_cell_index, self.meta.grid.cells())?;
-        self.pool.with_session(|session| io::run(&self.path, &self.meta, session, point_features, point_cell_index))
+        self.pool.with_session(|session| {
+            io::run(&self.path, &self.meta, session, point_features, point_cell_index)
+        })
     }
 
     /// The names of the model's inputs and outputs, for diagnostics.
@@ -306,7 +313,11 @@ mod tests {
         assert_eq!(e.code(), crate::ErrorCode::Provider, "{e}");
         assert!(e.to_string().contains("feature `cuda`"), "{e}");
         // With fallback the provider error is gone; the (bad) model is what fails next.
-        let e = Engine::builder(&path).with_provider(Provider::Cuda).with_provider_fallback(true).commit().unwrap_err();
+        let e = Engine::builder(&path)
+            .with_provider(Provider::Cuda)
+            .with_provider_fallback(true)
+            .commit()
+            .unwrap_err();
         assert_eq!(e.code(), crate::ErrorCode::Model, "{e}");
     }
 
@@ -327,7 +338,11 @@ mod tests {
         let e = Engine::builder(&path).with_provider(Provider::Cuda).commit().unwrap_err();
         assert_eq!(e.code(), crate::ErrorCode::Provider, "{e}");
         assert!(e.to_string().contains("cuda"), "{e}");
-        let e = Engine::builder(&path).with_provider(Provider::Cuda).with_provider_fallback(true).commit().unwrap_err();
+        let e = Engine::builder(&path)
+            .with_provider(Provider::Cuda)
+            .with_provider_fallback(true)
+            .commit()
+            .unwrap_err();
         assert_eq!(e.code(), crate::ErrorCode::Model, "{e}");
     }
 }

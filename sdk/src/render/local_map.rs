@@ -59,7 +59,10 @@ pub fn render_local_map(map: &LocalMap, points_in_ego: Option<&[Point]>) -> Canv
 
     if let Some(points) = points_in_ego {
         for p in points {
-            let inside = p.x_m >= grid.x_min_m && p.x_m < grid.x_max_m && p.y_m >= grid.y_min_m && p.y_m < grid.y_max_m;
+            let inside = p.x_m >= grid.x_min_m
+                && p.x_m < grid.x_max_m
+                && p.y_m >= grid.y_min_m
+                && p.y_m < grid.y_max_m;
             if inside {
                 let (x, y) = to_px(p.x_m, p.y_m);
                 canvas.set(x, y, palette::POINT_GREY);
@@ -85,7 +88,8 @@ pub fn render_local_map(map: &LocalMap, points_in_ego: Option<&[Point]>) -> Canv
     if grid.cell_of(0.0, 0.0, grid.z_centre_m()).is_some() {
         let (ex, ey) = to_px(0.0, 0.0);
         let half = ((1.0 / grid.resolution_m) * s as f32).round().max(3.0) as i64;
-        let (tip, base_l, base_r) = ((ex, ey - half), (ex - half / 2 - 1, ey + half), (ex + half / 2 + 1, ey + half));
+        let (tip, base_l, base_r) =
+            ((ex, ey - half), (ex - half / 2 - 1, ey + half), (ex + half / 2 + 1, ey + half));
         canvas.draw_line(tip.0, tip.1, base_l.0, base_l.1, palette::FOREGROUND);
         canvas.draw_line(tip.0, tip.1, base_r.0, base_r.1, palette::FOREGROUND);
         canvas.draw_line(base_l.0, base_l.1, base_r.0, base_r.1, palette::FOREGROUND);
@@ -138,7 +142,10 @@ pub fn read_labels_png(path: impl AsRef<Path>) -> Result<(usize, usize, Vec<u8>)
     let path = path.as_ref();
     let (width, height, colour, pixels) = png_file::read_png(path)?;
     if colour != png::ColorType::Grayscale {
-        return Err(Error::format(path, format!("colour type: expected 8-bit greyscale labels, found {colour:?}")));
+        return Err(Error::format(
+            path,
+            format!("colour type: expected 8-bit greyscale labels, found {colour:?}"),
+        ));
     }
     Ok((height, width, pixels))
 }
