@@ -37,8 +37,8 @@ pub fn spinning_lidar_sweep(num_points: usize, beams: usize, sensor_height_m: f3
             let elevation_rad = (LOWEST_BEAM_DEG + t * (HIGHEST_BEAM_DEG - LOWEST_BEAM_DEG)).to_radians();
             let (sin_e, cos_e) = elevation_rad.sin_cos();
             let ground_m = if sin_e < -1e-3 { sensor_height_m / -sin_e } else { f32::INFINITY };
-            let range_m = (ground_m.min(wall_m / cos_e.max(1e-3)) * (1.0 + 0.01 * (rng.unit() - 0.5)))
-                .min(MAX_RANGE_M);
+            let range_m =
+                (ground_m.min(wall_m / cos_e.max(1e-3)) * (1.0 + 0.01 * (rng.unit() - 0.5))).min(MAX_RANGE_M);
             points.push(Point {
                 x_m: range_m * cos_e * cos_a,
                 y_m: range_m * cos_e * sin_a,

@@ -71,7 +71,10 @@ pub fn run(args: &InferArgs) -> Result<()> {
         meta.grid.cols(),
         meta.grid.resolution_m,
         engine.provider(),
-        engine.fallback_reason().map(|r| format!(", fell back from {}: {r}", engine.requested_provider())).unwrap_or_default()
+        engine
+            .fallback_reason()
+            .map(|r| format!(", fell back from {}: {r}", engine.requested_provider()))
+            .unwrap_or_default()
     );
 
     let t = Instant::now();

@@ -260,7 +260,8 @@ mod tests {
         let g = GridSpec::MAP_SETTING; // 80,000 cells: several tasks
         let classes = 4;
         let cells = g.cells();
-        let logits: Vec<f32> = (0..classes * cells).map(|i| ((i * 7919) % 1000) as f32 / 100.0 - 5.0).collect();
+        let logits: Vec<f32> =
+            (0..classes * cells).map(|i| ((i * 7919) % 1000) as f32 / 100.0 - 5.0).collect();
         let m = LocalMap::from_logits(g, crate::model_meta::map_classes(), &logits).unwrap();
         for cell in (0..cells).step_by(997) {
             let l: Vec<f32> = (0..classes).map(|c| logits[c * cells + cell]).collect();

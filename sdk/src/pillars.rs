@@ -83,7 +83,10 @@ const COL_CENTROID: usize = 9;
 const COL_FROM_CENTRE: usize = 12;
 
 const _: () = assert!(
-    COL_COUNT == 5 && COL_FROM_CENTROID == 6 && COL_CENTROID == 9 && COL_FROM_CENTRE + 3 == NUM_POINT_FEATURES
+    COL_COUNT == 5
+        && COL_FROM_CENTROID == 6
+        && COL_CENTROID == 9
+        && COL_FROM_CENTRE + 3 == NUM_POINT_FEATURES
 );
 
 /// Counts of what happened to the input points.
@@ -331,9 +334,14 @@ impl Pillarizer {
         let rows = out.features.chunks_exact_mut(NUM_POINT_FEATURES).zip(out.cell_index.iter_mut());
         for (kp, (row, cell_index)) in kept.iter().zip(rows) {
             let p = points_in_ego.get(kp.src as usize).ok_or_else(|| {
-                Error::Internal(format!("kept point {} past the {} input points", kp.src, points_in_ego.len()))
+                Error::Internal(format!(
+                    "kept point {} past the {} input points",
+                    kp.src,
+                    points_in_ego.len()
+                ))
             })?;
-            let acc = *self.cells.get(kp.cell as usize).ok_or_else(|| cell_out_of_range(kp.cell as usize, grid))?;
+            let acc =
+                *self.cells.get(kp.cell as usize).ok_or_else(|| cell_out_of_range(kp.cell as usize, grid))?;
             row.copy_from_slice(&[
                 p.x_m,
                 p.y_m,
@@ -482,7 +490,15 @@ mod tests {
 
     /// A small grid: x in [0, 4), y in [0, 2), 1 m cells, z in [-2, 4) (z centre 1 m).
     fn small_grid() -> GridSpec {
-        GridSpec { x_min_m: 0.0, x_max_m: 4.0, y_min_m: 0.0, y_max_m: 2.0, z_min_m: -2.0, z_max_m: 4.0, resolution_m: 1.0 }
+        GridSpec {
+            x_min_m: 0.0,
+            x_max_m: 4.0,
+            y_min_m: 0.0,
+            y_max_m: 2.0,
+            z_min_m: -2.0,
+            z_max_m: 4.0,
+            resolution_m: 1.0,
+        }
     }
 
     #[test]
@@ -514,7 +530,10 @@ mod tests {
             assert!(got.iter().zip(want).all(|(a, b)| close(*a, *b)), "point {i}: {got:?} != {want:?}");
         }
         assert!(p.point_features(3).is_none());
-        assert_eq!(p.stats, PillarStats { points_in: 3, kept: 3, dropped_outside_grid: 0, dropped_non_finite: 0 });
+        assert_eq!(
+            p.stats,
+            PillarStats { points_in: 3, kept: 3, dropped_outside_grid: 0, dropped_non_finite: 0 }
+        );
     }
 
     #[test]
@@ -536,7 +555,10 @@ mod tests {
             pt(3.999, 1.999, -2.0), // kept: the inclusive lower z bound, last cell
         ];
         let p = pillarize(&points, &g).unwrap();
-        assert_eq!(p.stats, PillarStats { points_in: 13, kept: 2, dropped_outside_grid: 6, dropped_non_finite: 5 });
+        assert_eq!(
+            p.stats,
+            PillarStats { points_in: 13, kept: 2, dropped_outside_grid: 6, dropped_non_finite: 5 }
+        );
         assert_eq!(p.cell_index, vec![0, 7]);
         assert_eq!(p.features.len(), 2 * NUM_POINT_FEATURES);
     }
@@ -581,9 +603,12 @@ mod tests {
 
     #[test]
     fn vehicle_setting_grids_work() {
-        for (g, cells) in [(GridSpec::VEHICLE_SETTING_1, (200, 400)), (GridSpec::VEHICLE_SETTING_2, (200, 200))] {
+        for (g, cells) in
+            [(GridSpec::VEHICLE_SETTING_1, (200, 400)), (GridSpec::VEHICLE_SETTING_2, (200, 200))]
+        {
             assert_eq!((g.rows(), g.cols()), cells);
-            let points: Vec<_> = (0..1000).map(|i| pt(-49.0 + 0.098 * i as f32, 24.0 - 0.048 * i as f32, 0.5)).collect();
+            let points: Vec<_> =
+                (0..1000).map(|i| pt(-49.0 + 0.098 * i as f32, 24.0 - 0.048 * i as f32, 0.5)).collect();
             let p = pillarize(&points, &g).unwrap();
             assert_eq!(p.stats.kept, 1000);
             let distinct: std::collections::BTreeSet<_> = p.cell_index.iter().collect();
@@ -621,7 +646,21 @@ mod tests {
 
     #[test]
     fn floor_is_exact() {
-        for v in [0.0f32, -0.0, 0.25, 0.5, 0.999_999_94, 1.0, 1.5, 2.5, 3.0, 199.999_98, 399.5, 4_194_303.5, 8_388_607.0] {
+        for v in [
+            0.0f32,
+            -0.0,
+            0.25,
+            0.5,
+            0.999_999_94,
+            1.0,
+            1.5,
+            2.5,
+            3.0,
+            199.999_98,
+            399.5,
+            4_194_303.5,
+            8_388_607.0,
+        ] {
             let (f, i) = floor_below_2_pow_23(v);
             assert_eq!((f, i), (v.floor(), v.floor() as u32), "{v}");
         }
@@ -634,13 +673,17 @@ mod tests {
         let mut points = Vec::new();
         for c in 0..=g.cols() {
             let edge = g.x_min_m + c as f32 * g.resolution_m;
-            for x in [edge, f32::from_bits(edge.to_bits() + 1), f32::from_bits(edge.to_bits().wrapping_sub(1))] {
+            for x in
+                [edge, f32::from_bits(edge.to_bits() + 1), f32::from_bits(edge.to_bits().wrapping_sub(1))]
+            {
                 points.push(pt(x, 0.07 * c as f32 - 14.0, 0.0));
             }
         }
         for r in 0..=g.rows() {
             let edge = g.y_min_m + r as f32 * g.resolution_m;
-            for y in [edge, f32::from_bits(edge.to_bits() + 1), f32::from_bits(edge.to_bits().wrapping_sub(1))] {
+            for y in
+                [edge, f32::from_bits(edge.to_bits() + 1), f32::from_bits(edge.to_bits().wrapping_sub(1))]
+            {
                 points.push(pt(0.3 * r as f32 - 29.0, y, -10.0));
             }
         }

@@ -151,7 +151,9 @@ pub fn accumulate_sweeps_into(sweeps: &[Sweep<'_>], spec: &SweepSpec, out: &mut 
 }
 
 fn validate_spec(spec: &SweepSpec) -> Result<()> {
-    if spec.sweeps == 0 || spec.max_points == 0 || !(spec.min_distance_m >= 0.0 && spec.min_distance_m.is_finite())
+    if spec.sweeps == 0
+        || spec.max_points == 0
+        || !(spec.min_distance_m >= 0.0 && spec.min_distance_m.is_finite())
     {
         return Err(Error::InvalidArgument(format!(
             "sweep spec: expected sweeps >= 1, max_points >= 1 and a finite min_distance_m >= 0, found {spec:?}"
@@ -265,8 +267,8 @@ mod tests {
         assert_point(&acc.points_in_ego[0], [3.0, 0.0, 2.5], 0.05);
         // And the other way round: a point on the old ego's x axis.
         let old_points = [pt(5.0, 0.0, 0.0)];
-        let acc =
-            accumulate_sweeps(&[key, sweep(&old_points, Pose::identity(), 9.9)], &SweepSpec::REFERENCE).unwrap();
+        let acc = accumulate_sweeps(&[key, sweep(&old_points, Pose::identity(), 9.9)], &SweepSpec::REFERENCE)
+            .unwrap();
         assert_point(&acc.points_in_ego[0], [0.0, -5.0, 0.0], 0.1);
     }
 
@@ -334,23 +336,33 @@ mod tests {
         assert!(e.contains("timestamp"), "{e}");
         let mut bad_pose = Pose::identity();
         bad_pose.0.translation.vector.x = f64::INFINITY;
-        let e = accumulate_sweeps(&[sweep(&points, Pose::identity(), 1.0), sweep(&points, bad_pose, 0.9)], &spec(3, 10))
-            .unwrap_err()
-            .to_string();
+        let e = accumulate_sweeps(
+            &[sweep(&points, Pose::identity(), 1.0), sweep(&points, bad_pose, 0.9)],
+            &spec(3, 10),
+        )
+        .unwrap_err()
+        .to_string();
         assert!(e.contains("sweep 1") && e.contains("not finite"), "{e}");
         for bad in [spec(0, 10), spec(3, 0), SweepSpec { min_distance_m: f32::NAN, ..SweepSpec::REFERENCE }] {
-            let e = accumulate_sweeps(&[sweep(&points, Pose::identity(), 1.0)], &bad).unwrap_err().to_string();
+            let e =
+                accumulate_sweeps(&[sweep(&points, Pose::identity(), 1.0)], &bad).unwrap_err().to_string();
             assert!(e.contains("sweep spec"), "{e}");
         }
         // Errors leave a reused buffer empty.
-        let mut out = accumulate_sweeps(&[sweep(&points, Pose::identity(), 1.0)], &SweepSpec::REFERENCE).unwrap();
+        let mut out =
+            accumulate_sweeps(&[sweep(&points, Pose::identity(), 1.0)], &SweepSpec::REFERENCE).unwrap();
         assert!(accumulate_sweeps_into(&sweeps, &SweepSpec::REFERENCE, &mut out).is_err());
         assert!(out.points_in_ego.is_empty());
     }
 
     #[test]
     fn non_finite_points_are_dropped_and_counted() {
-        let points = [pt(f32::NAN, 5.0, 0.0), pt(5.0, 5.0, f32::INFINITY), Point { intensity: f32::NAN, ..pt(5.0, 5.0, 0.0) }, pt(5.0, 5.0, 0.0)];
+        let points = [
+            pt(f32::NAN, 5.0, 0.0),
+            pt(5.0, 5.0, f32::INFINITY),
+            Point { intensity: f32::NAN, ..pt(5.0, 5.0, 0.0) },
+            pt(5.0, 5.0, 0.0),
+        ];
         let acc = accumulate_sweeps(&[sweep(&points, Pose::identity(), 0.0)], &SweepSpec::REFERENCE).unwrap();
         assert_eq!(acc.stats.dropped_non_finite, 3);
         assert_eq!(acc.points_in_ego.len(), 1);
@@ -439,7 +451,8 @@ mod tests {
         let untrimmed = accumulate_sweeps(&sweeps, &SweepSpec::REFERENCE).unwrap();
         assert_eq!((untrimmed.points_in_ego.len(), untrimmed.stats.trimmed), (3 * per_sweep, 0));
         // 3 x 26,162 points fit the reference's 81,920: trim to 60,000 to see the oldest go.
-        let all = accumulate_sweeps(&sweeps, &SweepSpec { max_points: 60_000, ..SweepSpec::REFERENCE }).unwrap();
+        let all =
+            accumulate_sweeps(&sweeps, &SweepSpec { max_points: 60_000, ..SweepSpec::REFERENCE }).unwrap();
         assert_eq!(all.points_in_ego.len(), 60_000);
         assert_eq!(all.stats.trimmed, 3 * per_sweep - 60_000);
         let mut max_err = 0f32;
@@ -458,8 +471,8 @@ mod tests {
         assert_eq!(ps.kept + ps.dropped_outside_grid + ps.dropped_non_finite, 60_000);
         assert!(ps.kept > 30_000 && ps.kept == pillars.num_points(), "{ps:?}");
         assert!(pillars.num_pillars > 5_000 && pillars.num_pillars < ps.kept, "{}", pillars.num_pillars);
-        let lagged = (0..pillars.num_points()).filter(|&i| pillars.point_features(i).unwrap()[4] > 0.0).count();
+        let lagged =
+            (0..pillars.num_points()).filter(|&i| pillars.point_features(i).unwrap()[4] > 0.0).count();
         assert!(lagged > 0 && lagged < ps.kept);
     }
-
 }

@@ -3,7 +3,13 @@
 use std::path::{Path, PathBuf};
 
 use lidar2map::engine::Engine;
-use lidar2map::model_meta::ModelMeta;
+use lidar2map::local_map::LocalMap;
+use lidar2map::model_meta::{map_classes, ModelMeta};
+use lidar2map::pillars::pillarize;
+use lidar2map::points::{read_points, Point, PointFormat};
+use lidar2map::pose::Pose;
+use lidar2map::render::{read_labels_png, render_local_map, write_labels_png};
+use lidar2map::sweeps::{accumulate_sweeps, Sweep};
 use lidar2map::ErrorCode;
 use lidar2map_export::model::StudentConfig;
 use lidar2map_export::onnx::{export_untrained, rewrite, ExportedModels};
@@ -63,14 +69,11 @@ fn exported_models_load_with_their_metadata() {
 fn a_file_that_is_not_onnx_is_refused() {
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("points.onnx");
-    std::fs::copy(
-        Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared/data/pcd/251370668.pcd"),
-        &path,
-    )
-    .unwrap_or_else(|_| {
-        std::fs::write(&path, vec![7u8; 4096]).unwrap();
-        0
-    });
+    std::fs::copy(Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared/data/pcd/251370668.pcd"), &path)
+        .unwrap_or_else(|_| {
+            std::fs::write(&path, vec![7u8; 4096]).unwrap();
+            0
+        });
     let e = Engine::builder(&path).commit().unwrap_err();
     assert_eq!(e.code(), ErrorCode::Model, "{e}");
     assert!(e.to_string().contains("points.onnx"), "{e}");
@@ -85,7 +88,12 @@ fn a_model_without_metadata_is_refused_naming_the_key() {
     let e = Engine::builder(&path).commit().unwrap_err();
     assert_eq!(e.code(), ErrorCode::ModelMismatch, "{e}");
     let msg = e.to_string();
-    assert!(msg.contains("no-metadata.onnx") && msg.contains("lidar2map.format_version") && msg.contains("missing"), "{msg}");
+    assert!(
+        msg.contains("no-metadata.onnx")
+            && msg.contains("lidar2map.format_version")
+            && msg.contains("missing"),
+        "{msg}"
+    );
 }
 
 #[test]
@@ -130,37 +138,173 @@ fn another_runtime_library_is_refused_with_its_path() {
     assert!(e.to_string().contains("/nonexistent/libonnxruntime.so.1.31.1"), "{e}");
 }
 
-#[test]
-fn scratch_fp16_close_to_fp32_and_threads_agree() {
-    let (_dir, models) = export();
-    let e32 = Engine::builder(&models.fp32).with_threads(1).commit().unwrap();
-    let e16 = Engine::builder(&models.fp16).with_threads(1).commit().unwrap();
-    let (f, i) = scratch_inputs(5000, e32.meta().grid.cells());
-    let a = e32.run_model_inputs(&f, &i).unwrap();
-    let b = e16.run_model_inputs(&f, &i).unwrap();
-    let max = a.iter().zip(&b).map(|(x, y)| (x - y).abs()).fold(0f32, f32::max);
-    let scale = a.iter().map(|x| x.abs()).fold(0f32, f32::max);
-    println!("fp16 vs fp32: max abs diff {max}, max |logit| {scale}");
-    let shared = std::sync::Arc::new(Engine::builder(&models.fp32).with_sessions(2).with_threads(1).commit().unwrap());
-    let handles: Vec<_> = (0..4)
-        .map(|_| {
-            let (e, f, i) = (shared.clone(), f.clone(), i.clone());
-            std::thread::spawn(move || e.run_model_inputs(&f, &i).unwrap())
-        })
-        .collect();
-    for h in handles {
-        assert_eq!(h.join().unwrap(), a);
+fn shared_dir() -> PathBuf {
+    std::env::var_os("LIDAR2MAP_SHARED_DIR")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared"))
+}
+
+/// The nuScenes sample's LIDAR_TOP sweep in the ego frame (its `lidar2ego` from info.json),
+/// near-sensor points removed as in training.
+fn nuscenes_points_in_ego() -> Vec<Point> {
+    let dir = shared_dir().join("data/nuscenes-sample");
+    // The file holds NaN box velocities (Python's JSON); they are not needed here.
+    let text = std::fs::read_to_string(dir.join("info.json")).unwrap().replace("NaN", "null");
+    let info: serde_json::Value = serde_json::from_str(&text).unwrap();
+    let lidar = &info["data_list"][0]["lidar_points"];
+    let m: Vec<Vec<f64>> = serde_json::from_value(lidar["lidar2ego"].clone()).unwrap();
+    let mut rows = [[0f64; 4]; 4];
+    for (r, row) in m.iter().enumerate() {
+        rows[r].copy_from_slice(row);
     }
+    let ego_from_sensor = Pose::from_matrix_row_major(&rows).unwrap();
+    let cloud =
+        read_points(dir.join(lidar["lidar_path"].as_str().unwrap()), PointFormat::NuScenesBin).unwrap();
+    assert_eq!(cloud.len(), 34_688);
+    let sweep = Sweep {
+        points_in_sensor: &cloud.points,
+        ego_from_sensor,
+        world_from_ego: Pose::identity(),
+        timestamp_s: 0.0,
+    };
+    accumulate_sweeps(&[sweep], &lidar2map::model_meta::SweepSpec::REFERENCE).unwrap().points_in_ego
+}
+
+/// The first Argoverse 2 sweep, as stored (ego frame, 99,229 points).
+fn av2_points_in_ego() -> Vec<Point> {
+    let dir = shared_dir().join("data/av2-7fab2350/sensors/lidar");
+    let mut files: Vec<PathBuf> = std::fs::read_dir(&dir).unwrap().map(|e| e.unwrap().path()).collect();
+    files.sort();
+    read_points(&files[0], PointFormat::Av2Feather).unwrap().points
+}
+
+fn out_dir() -> PathBuf {
+    let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join("engine-e2e");
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
 }
 
 #[test]
-fn scratch_render() {
-    use lidar2map::local_map::LocalMap;
+fn nuscenes_sample_end_to_end() {
     let (_dir, models) = export();
-    let e = Engine::builder(&models.fp32).commit().unwrap();
-    let (f, i) = scratch_inputs(20000, e.meta().grid.cells());
-    let logits = e.run_model_inputs(&f, &i).unwrap();
-    let m = LocalMap::from_logits(e.meta().grid, e.meta().classes.clone(), &logits).unwrap();
-    let pts: Vec<lidar2map::points::Point> = (0..3000).map(|k| { let a = k as f32 * 0.01; lidar2map::points::Point { x_m: 25.0 * a.cos(), y_m: 12.0 * a.sin(), z_m: 0.0, intensity: 0.0, time_lag_s: 0.0 } }).collect();
-    lidar2map::render::render_local_map(&m, Some(&pts)).save_png("/tmp/engine-scratch.png").unwrap();
+    let engine = Engine::builder(&models.fp32).with_threads(2).commit().unwrap();
+    let points = nuscenes_points_in_ego();
+    let (map, timings) = engine.infer_points(&points).unwrap();
+
+    let grid = engine.meta().grid;
+    assert_eq!((map.rows(), map.cols()), (grid.rows(), grid.cols()));
+    assert_eq!(map.class_names(), map_classes().as_slice());
+    let stats = timings.stats;
+    assert_eq!(stats.points_given, points.len());
+    assert_eq!(stats.points_trimmed, 0, "one sweep is under the 81,920-point budget");
+    let p = stats.pillarization;
+    assert_eq!(p.points_in, points.len());
+    assert_eq!(p.kept + p.dropped_outside_grid + p.dropped_non_finite, p.points_in);
+    assert!(p.kept > 15_000 && p.dropped_outside_grid > 1_000, "{p:?}");
+    assert!(stats.pillars > 1_000 && stats.pillars < p.kept, "{stats:?}");
+    assert!(timings.run > timings.softmax_argmax, "{timings:?}");
+    assert_eq!(timings.total(), timings.pillarize + timings.run + timings.softmax_argmax);
+
+    // The map is the softmax / argmax of the bare run on the same pillars.
+    let pillars = pillarize(&points, &grid).unwrap();
+    assert_eq!(pillars.num_pillars, stats.pillars);
+    let logits = engine.run_logits(&pillars).unwrap();
+    assert_eq!(LocalMap::from_logits(grid, map_classes(), &logits).unwrap(), map);
+    assert_eq!(engine.infer_pillars(&pillars).unwrap(), map);
+    let cells = grid.cells();
+    for cell in (0..cells).step_by(101) {
+        let probs: Vec<f32> = (0..4).map(|c| map.probabilities()[c * cells + cell]).collect();
+        assert!((probs.iter().sum::<f32>() - 1.0).abs() < 1e-5);
+        let best = (0..4).fold(0, |b, c| if probs[c] > probs[b] { c } else { b });
+        assert_eq!(map.labels()[cell] as usize, best);
+    }
+
+    // Pictures for people and programs.
+    let out = out_dir();
+    let picture = out.join("nuscenes-local-map.png");
+    render_local_map(&map, Some(&points)).save_png(&picture).unwrap();
+    assert!(std::fs::metadata(&picture).unwrap().len() > 5_000);
+    let labels = out.join("nuscenes-labels.png");
+    write_labels_png(&map, &labels).unwrap();
+    let (rows, cols, read_back) = read_labels_png(&labels).unwrap();
+    assert_eq!((rows, cols), (grid.rows(), grid.cols()));
+    assert_eq!(read_back, map.labels());
+    println!("pictures in {}", out.display());
+}
+
+#[test]
+fn av2_sweep_over_the_point_budget_is_trimmed_current_sweep_first() {
+    let (_dir, models) = export();
+    let engine = Engine::builder(&models.fp32).with_threads(2).commit().unwrap();
+    let points = av2_points_in_ego();
+    assert_eq!(points.len(), 99_229);
+    let budget = engine.meta().sweeps.max_points as usize;
+    let (map, timings) = engine.infer_points(&points).unwrap();
+    assert_eq!(timings.stats.points_trimmed, points.len() - budget);
+    assert_eq!(timings.stats.pillarization.points_in, budget);
+    // One sweep has one time lag, so the first `budget` points are kept: as pillarizing them.
+    let kept = pillarize(&points[..budget], &engine.meta().grid).unwrap();
+    assert_eq!(engine.infer_pillars(&kept).unwrap(), map);
+}
+
+/// FP16 I/O and weights against FP32 on real frames. The untrained student's logits reach the
+/// hundreds (unnormalised inputs, untrained batch norm), where f16 steps are 0.25 to 0.5, so
+/// the bounds are relative: logits within 0.5 % of their range, probabilities within 1e-3 on
+/// average, and nearly every cell with the same label.
+#[test]
+fn fp32_and_fp16_engines_agree_on_real_frames() {
+    let (_dir, models) = export();
+    let e32 = Engine::builder(&models.fp32).with_threads(2).commit().unwrap();
+    let e16 = Engine::builder(&models.fp16).with_threads(2).commit().unwrap();
+    for (name, points) in [("nuscenes", nuscenes_points_in_ego()), ("av2", av2_points_in_ego())] {
+        let (a, _) = e32.infer_points(&points).unwrap();
+        let (b, _) = e16.infer_points(&points).unwrap();
+        let pillars = pillarize(&points[..points.len().min(81_920)], &e32.meta().grid).unwrap();
+        let la = e32.run_logits(&pillars).unwrap();
+        let lb = e16.run_logits(&pillars).unwrap();
+        let range = la.iter().fold(0f32, |m, v| m.max(v.abs()));
+        let logit_diff = la.iter().zip(&lb).fold(0f32, |m, (x, y)| m.max((x - y).abs()));
+        let prob_diffs: Vec<f32> =
+            a.probabilities().iter().zip(b.probabilities()).map(|(x, y)| (x - y).abs()).collect();
+        let prob_max = prob_diffs.iter().fold(0f32, |m, v| m.max(*v));
+        let prob_mean = prob_diffs.iter().sum::<f32>() / prob_diffs.len() as f32;
+        let same = a.labels().iter().zip(b.labels()).filter(|(x, y)| x == y).count() as f64
+            / a.labels().len() as f64;
+        println!(
+            "{name}: max |logit| {range:.1}, max logit diff {logit_diff:.3} ({:.3} % of range), \
+             prob diff mean {prob_mean:.2e} max {prob_max:.3}, same label {same:.4}",
+            100.0 * logit_diff / range.max(1e-6)
+        );
+        assert!(logit_diff < 0.005 * range.max(1.0), "{name}: logits differ by {logit_diff} (range {range})");
+        assert!(prob_mean < 1e-3, "{name}: probabilities differ by {prob_mean} on average");
+        assert!(same > 0.995, "{name}: only {same} of the labels agree");
+    }
+}
+
+/// One engine shared by several threads gives exactly what a one-session engine gives.
+#[test]
+fn one_engine_shared_by_threads_equals_single_thread() {
+    let (_dir, models) = export();
+    let frames = std::sync::Arc::new([nuscenes_points_in_ego(), av2_points_in_ego()]);
+    let single = Engine::builder(&models.fp32).with_threads(1).commit().unwrap();
+    let expected: Vec<LocalMap> = frames.iter().map(|f| single.infer_points(f).unwrap().0).collect();
+    let shared =
+        std::sync::Arc::new(Engine::builder(&models.fp32).with_threads(1).with_sessions(3).commit().unwrap());
+    assert_eq!(shared.sessions(), 3);
+    let handles: Vec<_> = (0..6)
+        .map(|t| {
+            let (engine, frames) = (shared.clone(), frames.clone());
+            std::thread::spawn(move || {
+                (0..3)
+                    .map(|k| (t + k) % 2)
+                    .map(|i| (i, engine.infer_points(&frames[i]).unwrap().0))
+                    .collect::<Vec<_>>()
+            })
+        })
+        .collect();
+    for h in handles {
+        for (i, map) in h.join().unwrap() {
+            assert_eq!(map, expected[i], "frame {i}");
+        }
+    }
 }

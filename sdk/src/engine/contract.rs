@@ -8,7 +8,9 @@ use ort::session::Session;
 use ort::value::{TensorElementType, ValueType};
 
 use crate::error::{Error, Result};
-use crate::model_meta::{ModelMeta, Precision, INPUT_POINT_CELL_INDEX, INPUT_POINT_FEATURES, OUTPUT_LOGITS, POINT_FEATURES};
+use crate::model_meta::{
+    ModelMeta, Precision, INPUT_POINT_CELL_INDEX, INPUT_POINT_FEATURES, OUTPUT_LOGITS, POINT_FEATURES,
+};
 
 /// Reads `metadata_props` from the session and parses them.
 ///
@@ -18,9 +20,10 @@ pub(crate) fn read_meta(path: &Path, session: &Session) -> Result<ModelMeta> {
     let metadata = session
         .metadata()
         .map_err(|e| Error::Model { path: path.to_path_buf(), what: format!("reading metadata: {e}") })?;
-    let keys = metadata
-        .custom_keys()
-        .map_err(|e| Error::Model { path: path.to_path_buf(), what: format!("reading metadata keys: {e}") })?;
+    let keys = metadata.custom_keys().map_err(|e| Error::Model {
+        path: path.to_path_buf(),
+        what: format!("reading metadata keys: {e}"),
+    })?;
     let props: HashMap<String, String> =
         keys.into_iter().filter_map(|k| metadata.custom(&k).map(|v| (k, v))).collect();
     ModelMeta::from_props(path, &props)
@@ -69,11 +72,14 @@ pub(crate) fn check_io(path: &Path, session: &Session, meta: &ModelMeta) -> Resu
         (INPUT_POINT_CELL_INDEX, TensorElementType::Int64, [-1, 1]),
     ] {
         let Some(input) = session.inputs().iter().find(|i| i.name() == name) else {
-            return Err(mismatch(format!("input {name}"), "present".into(), format!("inputs {input_names:?}")));
+            return Err(mismatch(
+                format!("input {name}"),
+                "present".into(),
+                format!("inputs {input_names:?}"),
+            ));
         };
-        let (found_ty, found_dims) = tensor_of(input.dtype()).ok_or_else(|| {
-            mismatch(format!("input {name}"), "a tensor".into(), input.dtype().to_string())
-        })?;
+        let (found_ty, found_dims) = tensor_of(input.dtype())
+            .ok_or_else(|| mismatch(format!("input {name}"), "a tensor".into(), input.dtype().to_string()))?;
         let what = if name == INPUT_POINT_FEATURES {
             format!(" (metadata lidar2map.precision = {})", meta.precision.as_str())
         } else {
@@ -94,13 +100,21 @@ pub(crate) fn check_io(path: &Path, session: &Session, meta: &ModelMeta) -> Resu
 
     let output_names: Vec<&str> = session.outputs().iter().map(|o| o.name()).collect();
     let Some(output) = session.outputs().iter().find(|o| o.name() == OUTPUT_LOGITS) else {
-        return Err(mismatch(format!("output {OUTPUT_LOGITS}"), "present".into(), format!("outputs {output_names:?}")));
+        return Err(mismatch(
+            format!("output {OUTPUT_LOGITS}"),
+            "present".into(),
+            format!("outputs {output_names:?}"),
+        ));
     };
-    let (found_ty, found_dims) = tensor_of(output.dtype())
-        .ok_or_else(|| mismatch(format!("output {OUTPUT_LOGITS}"), "a tensor".into(), output.dtype().to_string()))?;
+    let (found_ty, found_dims) = tensor_of(output.dtype()).ok_or_else(|| {
+        mismatch(format!("output {OUTPUT_LOGITS}"), "a tensor".into(), output.dtype().to_string())
+    })?;
     if found_ty != float {
         return Err(mismatch(
-            format!("output {OUTPUT_LOGITS} element type (metadata lidar2map.precision = {})", meta.precision.as_str()),
+            format!(
+                "output {OUTPUT_LOGITS} element type (metadata lidar2map.precision = {})",
+                meta.precision.as_str()
+            ),
             type_name(float).into(),
             type_name(found_ty).into(),
         ));
@@ -151,7 +165,8 @@ fn tensor_of(ty: &ValueType) -> Option<(TensorElementType, Vec<i64>)> {
 
 /// `[?, 15]`: dynamic dimensions as `?`.
 pub(crate) fn shape_text(dims: &[i64]) -> String {
-    let parts: Vec<String> = dims.iter().map(|d| if *d < 0 { "?".to_string() } else { d.to_string() }).collect();
+    let parts: Vec<String> =
+        dims.iter().map(|d| if *d < 0 { "?".to_string() } else { d.to_string() }).collect();
     format!("[{}]", parts.join(", "))
 }
 

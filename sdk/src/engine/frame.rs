@@ -78,7 +78,11 @@ pub(crate) fn trim_points(points_in_ego: &[Point], max_points: usize) -> Cow<'_,
     }
     let mut v = points_in_ego.to_vec();
     // NaN lags sort last (they are dropped by pillarization anyway).
-    v.sort_by(|a, b| a.time_lag_s.partial_cmp(&b.time_lag_s).unwrap_or_else(|| a.time_lag_s.is_nan().cmp(&b.time_lag_s.is_nan())));
+    v.sort_by(|a, b| {
+        a.time_lag_s
+            .partial_cmp(&b.time_lag_s)
+            .unwrap_or_else(|| a.time_lag_s.is_nan().cmp(&b.time_lag_s.is_nan()))
+    });
     v.truncate(max_points);
     Cow::Owned(v)
 }

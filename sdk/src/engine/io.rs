@@ -8,7 +8,9 @@ use ort::value::{Tensor, TensorElementType, TensorRef};
 
 use super::contract;
 use crate::error::{Error, Result};
-use crate::model_meta::{ModelMeta, Precision, INPUT_POINT_CELL_INDEX, INPUT_POINT_FEATURES, OUTPUT_LOGITS, POINT_FEATURES};
+use crate::model_meta::{
+    ModelMeta, Precision, INPUT_POINT_CELL_INDEX, INPUT_POINT_FEATURES, OUTPUT_LOGITS, POINT_FEATURES,
+};
 
 /// Checks the two inputs before they reach ONNX Runtime.
 ///
@@ -28,7 +30,9 @@ pub(crate) fn check_inputs(point_features: &[f32], point_cell_index: &[i64], cel
             point_features.len()
         )));
     }
-    if let Some((i, v)) = point_cell_index.iter().enumerate().find(|(_, &v)| v < 0 || v as u64 >= cells as u64) {
+    if let Some((i, v)) =
+        point_cell_index.iter().enumerate().find(|(_, &v)| v < 0 || v as u64 >= cells as u64)
+    {
         return Err(Error::InvalidArgument(format!(
             "point cell index {i}: expected 0 .. {cells} (the model's grid), found {v}"
         )));
@@ -59,16 +63,18 @@ pub(crate) fn run(
     let n = point_cell_index.len();
     let width = POINT_FEATURES.len();
     let ort_err = |what: &str, e: ort::Error| Error::Inference(format!("{}: {what}: {e}", path.display()));
-    let index = TensorRef::from_array_view(([n, 1usize], point_cell_index)).map_err(|e| ort_err("cell index tensor", e))?;
+    let index = TensorRef::from_array_view(([n, 1usize], point_cell_index))
+        .map_err(|e| ort_err("cell index tensor", e))?;
     let outputs = match meta.precision {
         Precision::Fp32 => {
-            let features =
-                TensorRef::from_array_view(([n, width], point_features)).map_err(|e| ort_err("feature tensor", e))?;
+            let features = TensorRef::from_array_view(([n, width], point_features))
+                .map_err(|e| ort_err("feature tensor", e))?;
             session.run(ort::inputs![INPUT_POINT_FEATURES => features, INPUT_POINT_CELL_INDEX => index])
         }
         Precision::Fp16 => {
             let halves: Vec<f16> = point_features.iter().map(|&v| f16::from_f32(v)).collect();
-            let features = Tensor::from_array(([n, width], halves)).map_err(|e| ort_err("feature tensor", e))?;
+            let features =
+                Tensor::from_array(([n, width], halves)).map_err(|e| ort_err("feature tensor", e))?;
             session.run(ort::inputs![INPUT_POINT_FEATURES => features, INPUT_POINT_CELL_INDEX => index])
         }
     }
@@ -78,7 +84,12 @@ pub(crate) fn run(
         .ok_or_else(|| Error::Inference(format!("{}: no output named {OUTPUT_LOGITS}", path.display())))?;
     let shape: Vec<i64> = match logits.dtype().tensor_shape() {
         Some(s) => s.iter().copied().collect(),
-        None => return Err(Error::Inference(format!("{}: output {OUTPUT_LOGITS} is not a tensor", path.display()))),
+        None => {
+            return Err(Error::Inference(format!(
+                "{}: output {OUTPUT_LOGITS} is not a tensor",
+                path.display()
+            )))
+        }
     };
     if shape.as_slice() != contract::expected_output_dims(meta) {
         return Err(contract::output_shape_mismatch(path, meta, &shape));

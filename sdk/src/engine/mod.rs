@@ -24,11 +24,13 @@
 //! # Threads
 //! An [`Engine`] is `Send + Sync`: share it (e.g. in an `Arc`) between threads. ONNX Runtime
 //! sessions run one inference at a time (`Session::run` takes `&mut self`), so the engine
-//! holds a pool of [`EngineBuilder::with_sessions`] sessions; each call takes a free one and
-//! waits when all are busy (see [`pool`](self) docs in the source). Each session has
-//! [`EngineBuilder::with_threads`] intra-op threads.
+//! holds a pool of [`EngineBuilder::with_sessions`] sessions, each behind its own mutex. A
+//! call takes the first free session (starting from a rotating offset, so load spreads) and
+//! waits for one when all are busy: up to `k` inferences run at once. Each session has
+//! [`EngineBuilder::with_threads`] intra-op threads and its own copy of the weights.
 
 mod contract;
+mod frame;
 mod io;
 mod pool;
 pub mod provider;
@@ -36,6 +38,7 @@ pub mod runtime;
 
 use std::path::{Path, PathBuf};
 
+pub use frame::{FrameStats, FrameTimings};
 pub use provider::Provider;
 
 use crate::error::{Error, Result};
@@ -112,14 +115,19 @@ impl EngineBuilder {
             })
         });
 
-        let (first, provider, fallback_reason) = match create_session(&env, &path, &bytes, threads, self.provider) {
-            Ok(s) => (s, self.provider, None),
-            Err(e) if self.fallback && self.provider != Provider::Cpu && e.code() == crate::ErrorCode::Provider => {
-                let s = create_session(&env, &path, &bytes, threads, Provider::Cpu)?;
-                (s, Provider::Cpu, Some(e.to_string()))
-            }
-            Err(e) => return Err(e),
-        };
+        let (first, provider, fallback_reason) =
+            match create_session(&env, &path, &bytes, threads, self.provider) {
+                Ok(s) => (s, self.provider, None),
+                Err(e)
+                    if self.fallback
+                        && self.provider != Provider::Cpu
+                        && e.code() == crate::ErrorCode::Provider =>
+                {
+                    let s = create_session(&env, &path, &bytes, threads, Provider::Cpu)?;
+                    (s, Provider::Cpu, Some(e.to_string()))
+                }
+                Err(e) => return Err(e),
+            };
         let meta = contract::read_meta(&path, &first)?;
         let output_shape = contract::check_io(&path, &first, &meta)?;
         let mut sessions = vec![first];
@@ -135,6 +143,7 @@ impl EngineBuilder {
             threads,
             runtime_library,
             pool: SessionPool::new(sessions)?,
+            pillarizers: frame::PillarizerPool::default(),
         };
         if output_shape == contract::OutputShape::Dynamic {
             // The graph leaves some output dimensions open: check them on a one-point run.
@@ -177,6 +186,7 @@ pub struct Engine {
     threads: Option<usize>,
     runtime_library: PathBuf,
     pool: SessionPool,
+    pillarizers: frame::PillarizerPool,
 }
 
 impl Engine {
@@ -246,7 +256,9 @@ impl Engine {
     /// [`Error::ModelMismatch`] for an output that differs from the metadata.
     pub fn run_model_inputs(&self, point_features: &[f32], point_cell_index: &[i64]) -> Result<Vec<f32>> {
         io::check_inputs(point_features, point_cell_index, self.meta.grid.cells())?;
-        self.pool.with_session(|session| io::run(&self.path, &self.meta, session, point_features, point_cell_index))
+        self.pool.with_session(|session| {
+            io::run(&self.path, &self.meta, session, point_features, point_cell_index)
+        })
     }
 
     /// The names of the model's inputs and outputs, for diagnostics.
@@ -302,7 +314,11 @@ mod tests {
         assert_eq!(e.code(), crate::ErrorCode::Provider, "{e}");
         assert!(e.to_string().contains("feature `cuda`"), "{e}");
         // With fallback the provider error is gone; the (bad) model is what fails next.
-        let e = Engine::builder(&path).with_provider(Provider::Cuda).with_provider_fallback(true).commit().unwrap_err();
+        let e = Engine::builder(&path)
+            .with_provider(Provider::Cuda)
+            .with_provider_fallback(true)
+            .commit()
+            .unwrap_err();
         assert_eq!(e.code(), crate::ErrorCode::Model, "{e}");
     }
 
@@ -323,7 +339,11 @@ mod tests {
         let e = Engine::builder(&path).with_provider(Provider::Cuda).commit().unwrap_err();
         assert_eq!(e.code(), crate::ErrorCode::Provider, "{e}");
         assert!(e.to_string().contains("cuda"), "{e}");
-        let e = Engine::builder(&path).with_provider(Provider::Cuda).with_provider_fallback(true).commit().unwrap_err();
+        let e = Engine::builder(&path)
+            .with_provider(Provider::Cuda)
+            .with_provider_fallback(true)
+            .commit()
+            .unwrap_err();
         assert_eq!(e.code(), crate::ErrorCode::Model, "{e}");
     }
 }

@@ -31,7 +31,10 @@ impl SessionPool {
         if sessions.is_empty() {
             return Err(Error::Internal("session pool needs at least one session".into()));
         }
-        Ok(SessionPool { sessions: sessions.into_iter().map(Mutex::new).collect(), next: AtomicUsize::new(0) })
+        Ok(SessionPool {
+            sessions: sessions.into_iter().map(Mutex::new).collect(),
+            next: AtomicUsize::new(0),
+        })
     }
 
     /// Number of sessions.

@@ -74,9 +74,10 @@ const GPU_HINT: &str = "it needs a GPU build of ONNX Runtime 1.31 (the onnxrunti
 #[cfg(feature = "cuda")]
 fn register_cuda(builder: &mut SessionBuilder) -> Result<()> {
     use ort::ep::ExecutionProvider;
-    ort::ep::CUDA::default()
-        .register(builder)
-        .map_err(|e| Error::Provider { provider: "cuda".into(), what: format!("registration failed: {e}; {GPU_HINT}") })
+    ort::ep::CUDA::default().register(builder).map_err(|e| Error::Provider {
+        provider: "cuda".into(),
+        what: format!("registration failed: {e}; {GPU_HINT}"),
+    })
 }
 
 #[cfg(not(feature = "cuda"))]

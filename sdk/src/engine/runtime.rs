@@ -162,11 +162,10 @@ pub fn environment(explicit: Option<&Path>) -> Result<Environment> {
     if let Some(env) = &state.environment {
         return Ok(env.clone());
     }
-    let env = ort::init()
-        .with_name("lidar2map")
-        .with_telemetry(false)
-        .build()
-        .map_err(|e| Error::RuntimeLibrary(format!("creating the ONNX Runtime environment failed: {e}")))?;
+    let env =
+        ort::init().with_name("lidar2map").with_telemetry(false).build().map_err(|e| {
+            Error::RuntimeLibrary(format!("creating the ONNX Runtime environment failed: {e}"))
+        })?;
     state.environment = Some(env.clone());
     Ok(env)
 }
@@ -232,12 +231,18 @@ mod tests {
     fn missing_library_is_reported_and_a_retry_can_succeed() {
         let exe = std::env::current_exe().unwrap();
         let out = std::process::Command::new(exe)
-            .args(["--exact", "engine::runtime::tests::child_process_load_sequence", "--ignored", "--nocapture"])
+            .args([
+                "--exact",
+                "engine::runtime::tests::child_process_load_sequence",
+                "--ignored",
+                "--nocapture",
+            ])
             .env(CHILD_VAR, "1")
             .env(ORT_DYLIB_PATH_VAR, "/nonexistent/dir/libonnxruntime.so.1.31.1")
             .output()
             .unwrap();
-        let text = format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+        let text =
+            format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
         assert!(out.status.success(), "child failed:\n{text}");
         assert!(text.contains("1 passed"), "child test did not run:\n{text}");
     }
@@ -253,7 +258,9 @@ mod tests {
         let e = environment(None).unwrap_err();
         assert_eq!(e.code(), crate::ErrorCode::RuntimeLibrary);
         let msg = e.to_string();
-        for needle in ["/nonexistent/dir/libonnxruntime.so.1.31.1", "ORT_DYLIB_PATH", "not found", "provision-ort.sh"] {
+        for needle in
+            ["/nonexistent/dir/libonnxruntime.so.1.31.1", "ORT_DYLIB_PATH", "not found", "provision-ort.sh"]
+        {
             assert!(msg.contains(needle), "missing {needle:?} in: {msg}");
         }
 
@@ -301,7 +308,9 @@ mod tests {
     #[test]
     fn library_files_prefer_the_exact_version() {
         let dir = tempfile::tempdir().unwrap();
-        for name in ["libonnxruntime.so.1.20.0", "libonnxruntime_providers_cuda.so", "libonnxruntime.so.1.31.1"] {
+        for name in
+            ["libonnxruntime.so.1.20.0", "libonnxruntime_providers_cuda.so", "libonnxruntime.so.1.31.1"]
+        {
             std::fs::write(dir.path().join(name), b"").unwrap();
         }
         let files = library_files_in(dir.path());

@@ -132,10 +132,13 @@ pub fn pixel(ch: char, x: usize, y: usize) -> bool {
 
 /// Width in pixels of the longest line of `text` drawn at `scale` (no trailing spacing).
 pub fn text_width(text: &str, scale: usize) -> usize {
-    text.lines()
-        .map(|line| line.chars().count())
-        .max()
-        .map_or(0, |n| if n == 0 { 0 } else { (n * ADVANCE - 1) * scale })
+    text.lines().map(|line| line.chars().count()).max().map_or(0, |n| {
+        if n == 0 {
+            0
+        } else {
+            (n * ADVANCE - 1) * scale
+        }
+    })
 }
 
 /// Height in pixels of `text` drawn at `scale` (one [`LINE_HEIGHT`] per line, last line [`GLYPH_HEIGHT`]).

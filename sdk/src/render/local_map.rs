@@ -18,7 +18,7 @@ const MARGIN: usize = 12;
 /// Draws `map` seen from above: forward (+x) points up, left (+y) points left, so the ego
 /// vehicle drives up the picture. Each cell is a square of pixels coloured by its label,
 /// brighter where the label's probability is higher; background cells stay dark. When given,
-/// `points_in_ego` are drawn in grey beneath the classes. A white triangle marks the ego
+/// `points_in_ego` are drawn over them in grey (half-blended over class cells, so both show). A white triangle marks the ego
 /// origin, a bar in the lower-left corner gives the scale in metres, and a panel on the right
 /// holds the legend (class names and colours) and the grid's facts.
 pub fn render_local_map(map: &LocalMap, points_in_ego: Option<&[Point]>) -> Canvas {
@@ -57,16 +57,6 @@ pub fn render_local_map(map: &LocalMap, points_in_ego: Option<&[Point]>) -> Canv
         (ox + px, oy + py)
     };
 
-    if let Some(points) = points_in_ego {
-        for p in points {
-            let inside = p.x_m >= grid.x_min_m && p.x_m < grid.x_max_m && p.y_m >= grid.y_min_m && p.y_m < grid.y_max_m;
-            if inside {
-                let (x, y) = to_px(p.x_m, p.y_m);
-                canvas.set(x, y, palette::POINT_GREY);
-            }
-        }
-    }
-
     let cells = grid.cells();
     for (cell, &label) in map.labels().iter().enumerate() {
         if label == 0 {
@@ -79,13 +69,32 @@ pub fn render_local_map(map: &LocalMap, points_in_ego: Option<&[Point]>) -> Canv
         let y = oy + ((cols - 1 - c) * s) as i64;
         canvas.fill_rect(x, y, s, s, colour);
     }
+    if let Some(points) = points_in_ego {
+        for p in points {
+            let inside = p.x_m >= grid.x_min_m
+                && p.x_m < grid.x_max_m
+                && p.y_m >= grid.y_min_m
+                && p.y_m < grid.y_max_m;
+            if inside {
+                let (x, y) = to_px(p.x_m, p.y_m);
+                // Over background cells in full grey, over class cells half-blended so both show.
+                if canvas.get(x, y) == Some(palette::BACKGROUND) {
+                    canvas.set(x, y, palette::POINT_GREY);
+                } else {
+                    canvas.blend(x, y, palette::POINT_GREY, 0.5);
+                }
+            }
+        }
+    }
+
     canvas.stroke_rect(ox - 1, oy - 1, map_w + 2, map_h + 2, palette::PANEL_BORDER);
 
     // Ego marker: a triangle pointing forward (up), about 2 m long.
     if grid.cell_of(0.0, 0.0, grid.z_centre_m()).is_some() {
         let (ex, ey) = to_px(0.0, 0.0);
         let half = ((1.0 / grid.resolution_m) * s as f32).round().max(3.0) as i64;
-        let (tip, base_l, base_r) = ((ex, ey - half), (ex - half / 2 - 1, ey + half), (ex + half / 2 + 1, ey + half));
+        let (tip, base_l, base_r) =
+            ((ex, ey - half), (ex - half / 2 - 1, ey + half), (ex + half / 2 + 1, ey + half));
         canvas.draw_line(tip.0, tip.1, base_l.0, base_l.1, palette::FOREGROUND);
         canvas.draw_line(tip.0, tip.1, base_r.0, base_r.1, palette::FOREGROUND);
         canvas.draw_line(base_l.0, base_l.1, base_r.0, base_r.1, palette::FOREGROUND);
@@ -108,12 +117,15 @@ fn draw_scale_bar(canvas: &mut Canvas, grid: &crate::grid::GridSpec, s: usize, x
     let length_px = (length_m / grid.resolution_m * s as f32).round() as i64;
     let (x0, y) = (x + 10, bottom - 12);
     let x1 = x0 + length_px;
+    let label = format!("{length_m} m");
+    // A dark backing so the bar reads over any class colour.
+    let back_w = (length_px.max(super::font::text_width(&label, 2) as i64) + 12) as usize;
+    canvas.fill_rect(x0 - 6, y - 25, back_w, 33, palette::BACKGROUND);
     for dy in 0..3 {
         canvas.draw_line(x0, y + dy, x1, y + dy, palette::FOREGROUND);
     }
     canvas.draw_line(x0, y - 5, x0, y + 2, palette::FOREGROUND);
     canvas.draw_line(x1, y - 5, x1, y + 2, palette::FOREGROUND);
-    let label = format!("{length_m} m");
     canvas.draw_text(x0, y - 20, &label, palette::FOREGROUND, 2);
 }
 
@@ -138,7 +150,10 @@ pub fn read_labels_png(path: impl AsRef<Path>) -> Result<(usize, usize, Vec<u8>)
     let path = path.as_ref();
     let (width, height, colour, pixels) = png_file::read_png(path)?;
     if colour != png::ColorType::Grayscale {
-        return Err(Error::format(path, format!("colour type: expected 8-bit greyscale labels, found {colour:?}")));
+        return Err(Error::format(
+            path,
+            format!("colour type: expected 8-bit greyscale labels, found {colour:?}"),
+        ));
     }
     Ok((height, width, pixels))
 }

@@ -10,7 +10,13 @@ use crate::error::{Error, Result};
 ///
 /// # Shapes
 /// - `data`: `[height, width, channels]` with 3 channels for RGB, 1 for greyscale.
-pub(crate) fn write_png(path: &Path, width: usize, height: usize, colour: png::ColorType, data: &[u8]) -> Result<()> {
+pub(crate) fn write_png(
+    path: &Path,
+    width: usize,
+    height: usize,
+    colour: png::ColorType,
+    data: &[u8],
+) -> Result<()> {
     let channels = match colour {
         png::ColorType::Rgb => 3,
         png::ColorType::Grayscale => 1,
@@ -59,10 +65,9 @@ pub(crate) fn write_png(path: &Path, width: usize, height: usize, colour: png::C
 pub(crate) fn read_png(path: &Path) -> Result<(usize, usize, png::ColorType, Vec<u8>)> {
     let file = File::open(path).map_err(|e| Error::io(path, e))?;
     let decoder = png::Decoder::new(BufReader::new(file));
-    let mut reader = decoder.read_info().map_err(|e| Error::format(path, format!("not a readable PNG: {e}")))?;
-    let size = reader
-        .output_buffer_size()
-        .ok_or_else(|| Error::format(path, "PNG too large to decode"))?;
+    let mut reader =
+        decoder.read_info().map_err(|e| Error::format(path, format!("not a readable PNG: {e}")))?;
+    let size = reader.output_buffer_size().ok_or_else(|| Error::format(path, "PNG too large to decode"))?;
     let mut buf = vec![0u8; size];
     let info = reader.next_frame(&mut buf).map_err(|e| Error::format(path, format!("PNG data: {e}")))?;
     if info.bit_depth != png::BitDepth::Eight {

@@ -1,0 +1,131 @@
+//! `lidar2map infer` as a user runs it: real model export, real sweeps, exit codes, messages.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+use lidar2map_export::model::StudentConfig;
+use lidar2map_export::onnx::export_untrained;
+
+fn shared_dir() -> PathBuf {
+    std::env::var_os("LIDAR2MAP_SHARED_DIR")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared"))
+}
+
+fn nuscenes_sweep() -> PathBuf {
+    let dir = shared_dir().join("data/nuscenes-sample");
+    std::fs::read_dir(&dir)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .find(|p| p.to_string_lossy().ends_with(".pcd.bin"))
+        .unwrap()
+}
+
+/// nuScenes `lidar2ego` of the sample, row-major (from its info.json).
+const LIDAR2EGO: &str = "0.0020332718268036842,0.9997040629386902,0.024241721257567406,0.9437130093574524,\
+-0.9999805092811584,0.0021756570786237717,-0.00584863917902112,0.0,\
+-0.005899650044739246,-0.02422935888171196,0.9996890425682068,1.8402299880981445,0,0,0,1";
+
+fn infer(args: &[&str], env: &[(&str, &str)]) -> Output {
+    let mut cmd = Command::new(env!("CARGO_BIN_EXE_lidar2map"));
+    cmd.arg("infer").args(args);
+    for (k, v) in env {
+        cmd.env(k, v);
+    }
+    cmd.output().unwrap()
+}
+
+fn text(out: &Output) -> (String, String) {
+    (String::from_utf8_lossy(&out.stdout).into_owned(), String::from_utf8_lossy(&out.stderr).into_owned())
+}
+
+#[test]
+fn infer_writes_the_picture_and_labels_and_reports_each_stage() {
+    let dir = tempfile::tempdir().unwrap();
+    let models = export_untrained(&StudentConfig::cpu_small(), 3, dir.path()).unwrap();
+    let (map, labels) = (dir.path().join("map.png"), dir.path().join("labels.png"));
+    let sweep = nuscenes_sweep();
+    let out = infer(
+        &[
+            "--model",
+            models.fp32.to_str().unwrap(),
+            "--points",
+            sweep.to_str().unwrap(),
+            "--format",
+            "nuscenes",
+            "--ego-from-sensor",
+            LIDAR2EGO,
+            "--out",
+            map.to_str().unwrap(),
+            "--labels",
+            labels.to_str().unwrap(),
+            "--threads",
+            "2",
+        ],
+        &[],
+    );
+    let (stdout, stderr) = text(&out);
+    assert!(out.status.success(), "{stdout}\n{stderr}");
+    for needle in
+        ["points: read 34688, dropped ", "pillars: ", "time: load ", "pillarize ", "run ", "softmax/argmax "]
+    {
+        assert!(stdout.contains(needle), "missing {needle:?} in:\n{stdout}");
+    }
+    assert!(!stdout.contains("note:"), "the transform was given:\n{stdout}");
+    let png = std::fs::read(&map).unwrap();
+    assert_eq!(&png[1..4], b"PNG");
+    let (rows, cols, values) = lidar2map::render::read_labels_png(&labels).unwrap();
+    assert_eq!((rows, cols), (100, 200));
+    assert!(values.iter().all(|&v| v < 4));
+}
+
+/// Bad input: a non-zero exit and one line naming the problem, never a panic or backtrace.
+#[test]
+fn bad_input_is_one_line_and_a_non_zero_exit() {
+    let dir = tempfile::tempdir().unwrap();
+    let models = export_untrained(&StudentConfig::cpu_small(), 3, dir.path()).unwrap();
+    let model = models.fp32.to_str().unwrap().to_string();
+    let sweep = nuscenes_sweep().to_str().unwrap().to_string();
+    let out_png = dir.path().join("x.png").to_str().unwrap().to_string();
+    let not_a_model = sweep.clone();
+    let missing_dir = dir.path().join("missing/x.png").to_str().unwrap().to_string();
+    let cases: Vec<(Vec<&str>, Vec<(&str, &str)>, &str)> = vec![
+        (
+            vec!["--model", "/no/such/model.onnx", "--points", &sweep, "--out", &out_png],
+            vec![],
+            "/no/such/model.onnx",
+        ),
+        (vec!["--model", &not_a_model, "--points", &sweep, "--out", &out_png], vec![], "cannot load it"),
+        (
+            vec!["--model", &model, "--points", "/no/such/points.pcd", "--out", &out_png],
+            vec![],
+            "/no/such/points.pcd",
+        ),
+        (
+            vec!["--model", &model, "--points", &sweep, "--format", "xyz", "--out", &out_png],
+            vec![],
+            "unknown point format",
+        ),
+        (
+            vec!["--model", &model, "--points", &sweep, "--ego-from-sensor", "1,2", "--out", &out_png],
+            vec![],
+            "x,y,z,yaw_deg",
+        ),
+        (vec!["--model", &model, "--points", &sweep, "--out", &missing_dir], vec![], "missing/x.png"),
+        (vec!["--model", &model, "--points", &sweep, "--threads", "0", "--out", &out_png], vec![], "threads"),
+        (
+            vec!["--model", &model, "--points", &sweep, "--out", &out_png],
+            vec![("ORT_DYLIB_PATH", "/no/such/libonnxruntime.so.1.31.1")],
+            "/no/such/libonnxruntime.so.1.31.1 (ORT_DYLIB_PATH): not found",
+        ),
+    ];
+    for (args, env, needle) in cases {
+        let out = infer(&args, &env);
+        let (_, stderr) = text(&out);
+        assert_eq!(out.status.code(), Some(1), "{args:?}: {stderr}");
+        assert_eq!(stderr.trim_end().lines().count(), 1, "{args:?}: more than one line:\n{stderr}");
+        assert!(stderr.starts_with("lidar2map: error ["), "{args:?}: {stderr}");
+        assert!(stderr.contains(needle), "{args:?}: missing {needle:?} in {stderr}");
+        assert!(!stderr.contains("panicked") && !stderr.contains("backtrace"), "{args:?}: {stderr}");
+    }
+}
