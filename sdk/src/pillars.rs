@@ -134,9 +134,9 @@ impl Pillars {
         self.features.get(start..start.checked_add(NUM_POINT_FEATURES)?)
     }
 
-    fn clear(&mut self, points_in: usize) {
-        self.features.clear();
-        self.cell_index.clear();
+    /// Resets the counts; the buffers keep their contents until pass 3 resizes them (clearing
+    /// them here would make pass 3 zero-fill the whole feature buffer again on every frame).
+    fn reset_counts(&mut self, points_in: usize) {
         self.num_pillars = 0;
         self.stats = PillarStats { points_in, ..PillarStats::default() };
     }
@@ -170,7 +170,9 @@ struct KeptPoint {
 #[derive(Clone, Copy, Debug)]
 struct Binning {
     x_min_m: f32,
+    x_max_m: f32,
     y_min_m: f32,
+    y_max_m: f32,
     z_min_m: f32,
     z_max_m: f32,
     z_centre_m: f32,
@@ -222,7 +224,9 @@ impl Pillarizer {
         }
         let binning = Binning {
             x_min_m: grid.x_min_m,
+            x_max_m: grid.x_max_m,
             y_min_m: grid.y_min_m,
+            y_max_m: grid.y_max_m,
             z_min_m: grid.z_min_m,
             z_max_m: grid.z_max_m,
             z_centre_m: grid.z_centre_m(),
@@ -265,7 +269,7 @@ impl Pillarizer {
     /// - `points_in_ego`: `[N]` points, ego frame.
     /// - `out.features`: `[K, 15]`, `out.cell_index`: `[K]`, with `K = out.stats.kept <= N`.
     pub fn run_into(&mut self, points_in_ego: &[Point], out: &mut Pillars) -> Result<()> {
-        out.clear(points_in_ego.len());
+        out.reset_counts(points_in_ego.len());
         let result = self.pillarize(points_in_ego, out);
         // Leave every accumulator at zero for the next run, whatever happened.
         for &cell in self.touched.iter().take(out.num_pillars) {
@@ -409,9 +413,12 @@ impl Pillarizer {
                 & p.time_lag_s.is_finite();
             let c = (p.x_m - b.x_min_m) / b.resolution_m;
             let r = (p.y_m - b.y_min_m) / b.resolution_m;
-            // floor(c) in [0, cols) exactly when c in [0, cols): as GridSpec::cell_of.
+            // floor(c) in [0, cols) exactly when c in [0, cols): as GridSpec::cell_of, which
+            // also tests the upper bounds explicitly.
             inside[j] = (p.z_m >= b.z_min_m)
                 & (p.z_m < b.z_max_m)
+                & (p.x_m < b.x_max_m)
+                & (p.y_m < b.y_max_m)
                 & (c >= 0.0)
                 & (c < b.cols_f)
                 & (r >= 0.0)
@@ -687,6 +694,13 @@ mod tests {
                 points.push(pt(0.3 * r as f32 - 29.0, y, -10.0));
             }
         }
+        for (x, y) in [(g.x_max_m, 0.0), (0.0, g.y_max_m), (g.x_max_m, g.y_max_m), (g.x_min_m, g.y_min_m)] {
+            for dx in [-1i32, 0, 1] {
+                let x = f32::from_bits((x.to_bits() as i32 + dx) as u32);
+                points.push(pt(x, y, 0.0));
+                points.push(pt(y.min(29.0), x.clamp(-15.5, 15.5), 0.0));
+            }
+        }
         points.extend((0..20_000).map(|i| pt(-31.0 + 0.0031 * i as f32, 15.5 - 0.00155 * i as f32, 9.999)));
         let p = pillarize(&points, &g).unwrap();
         let mut kept = p.cell_index.iter().zip(0..);
@@ -699,7 +713,11 @@ mod tests {
             assert_eq!((f[0], f[12], f[13]), (q.x_m, q.x_m - cx, q.y_m - cy), "{q:?}");
         }
         assert!(kept.next().is_none());
-        let outside = points.iter().filter(|q| g.cell_of(q.x_m, q.y_m, q.z_m).is_none()).count();
+        // (Stepping the bits of 0.0 down gives NaNs: those count as non-finite.)
+        let outside = points
+            .iter()
+            .filter(|q| q.x_m.is_finite() && q.y_m.is_finite() && g.cell_of(q.x_m, q.y_m, q.z_m).is_none())
+            .count();
         assert!(outside > 100);
         assert_eq!(p.stats.dropped_outside_grid, outside);
     }
@@ -733,8 +751,8 @@ mod tests {
         for (i, &cell) in p.cell_index.iter().enumerate() {
             let f = p.point_features(i).unwrap();
             let e = sums.entry(cell).or_default();
-            for k in 0..3 {
-                e.0[k] += f[k] as f64;
+            for (sum, &v) in e.0.iter_mut().zip(&f[..3]) {
+                *sum += v as f64;
             }
             e.1 += 1;
         }

@@ -5,7 +5,8 @@
 //! every point expressed in the keyframe's ego frame with its time lag as the fifth channel.
 //!
 //! For each sweep `s` (keyframe `k` first):
-//! 1. points with a non-finite x, y, z or intensity are dropped ([`AccumulationStats::dropped_non_finite`]);
+//! 1. points with a non-finite x, y, z or intensity (or that overflow when moved) are dropped
+//!    ([`AccumulationStats::dropped_non_finite`]);
 //! 2. points near the sensor (the vehicle's own body) are dropped
 //!    ([`AccumulationStats::dropped_near_sensor`]): *near* means `|x| < d` **and** `|y| < d`
 //!    in the sensor frame, `d` = [`SweepSpec::min_distance_m`] — the nuScenes devkit's
@@ -121,33 +122,76 @@ pub fn accumulate_sweeps_into(sweeps: &[Sweep<'_>], spec: &SweepSpec, out: &mut 
     let max_points = spec.max_points as usize;
     let total: usize = used.iter().map(|s| s.points_in_sensor.len()).sum();
     out.points_in_ego.reserve(total.min(max_points));
-    let d = spec.min_distance_m;
-    let stats = &mut out.stats;
-    stats.sweeps_used = used.len();
-    stats.points_read = total;
-    for (sweep, (transform, time_lag_s)) in used.iter().zip(&transforms) {
-        for p in sweep.points_in_sensor {
-            if !(p.x_m.is_finite() && p.y_m.is_finite() && p.z_m.is_finite() && p.intensity.is_finite()) {
-                stats.dropped_non_finite += 1;
-                continue;
+    out.stats.sweeps_used = used.len();
+    out.stats.points_read = total;
+    let filter = Filter { min_distance_m: spec.min_distance_m, max_points };
+    for (sweep, &(transform, time_lag_s)) in used.iter().zip(&transforms) {
+        let (batches, rest) = sweep.points_in_sensor.as_chunks::<LANES>();
+        for batch in batches {
+            append_batch(batch, LANES, &transform, time_lag_s, &filter, out);
+        }
+        if !rest.is_empty() {
+            let mut batch = [Point::default(); LANES];
+            for (slot, p) in batch.iter_mut().zip(rest) {
+                *slot = *p;
             }
-            if p.x_m.abs() < d && p.y_m.abs() < d {
-                stats.dropped_near_sensor += 1;
-                continue;
-            }
-            if out.points_in_ego.len() == max_points {
-                stats.trimmed += 1;
-                continue;
-            }
-            let [x_m, y_m, z_m] = transform.apply([p.x_m, p.y_m, p.z_m]);
-            if !(x_m.is_finite() && y_m.is_finite() && z_m.is_finite()) {
-                stats.dropped_non_finite += 1;
-                continue;
-            }
-            out.points_in_ego.push(Point { x_m, y_m, z_m, intensity: p.intensity, time_lag_s: *time_lag_s });
+            append_batch(&batch, rest.len(), &transform, time_lag_s, &filter, out);
         }
     }
     Ok(())
+}
+
+/// Points transformed together (one batch, vectorised by the compiler).
+const LANES: usize = 8;
+
+/// The per-point tests of [`accumulate_sweeps_into`].
+#[derive(Clone, Copy, Debug)]
+struct Filter {
+    min_distance_m: f32,
+    max_points: usize,
+}
+
+/// Appends the first `live` points of `batch` that pass the filters, moved by `transform`.
+#[inline(always)]
+fn append_batch(
+    batch: &[Point; LANES],
+    live: usize,
+    transform: &RigidF32,
+    time_lag_s: f32,
+    filter: &Filter,
+    out: &mut Accumulated,
+) {
+    let d = filter.min_distance_m;
+    let mut moved = [[0f32; 3]; LANES];
+    let mut finite = [false; LANES];
+    let mut near = [false; LANES];
+    // Branch-free, lane by lane, so that it vectorises.
+    for j in 0..LANES {
+        let p = &batch[j];
+        let q = transform.apply([p.x_m, p.y_m, p.z_m]);
+        finite[j] = p.x_m.is_finite()
+            & p.y_m.is_finite()
+            & p.z_m.is_finite()
+            & p.intensity.is_finite()
+            & q[0].is_finite()
+            & q[1].is_finite()
+            & q[2].is_finite();
+        near[j] = (p.x_m.abs() < d) & (p.y_m.abs() < d);
+        moved[j] = q;
+    }
+    let stats = &mut out.stats;
+    for j in 0..live.min(LANES) {
+        if !finite[j] {
+            stats.dropped_non_finite += 1;
+        } else if near[j] {
+            stats.dropped_near_sensor += 1;
+        } else if out.points_in_ego.len() == filter.max_points {
+            stats.trimmed += 1;
+        } else {
+            let [x_m, y_m, z_m] = moved[j];
+            out.points_in_ego.push(Point { x_m, y_m, z_m, intensity: batch[j].intensity, time_lag_s });
+        }
+    }
 }
 
 fn validate_spec(spec: &SweepSpec) -> Result<()> {
@@ -353,6 +397,39 @@ mod tests {
             accumulate_sweeps(&[sweep(&points, Pose::identity(), 1.0)], &SweepSpec::REFERENCE).unwrap();
         assert!(accumulate_sweeps_into(&sweeps, &SweepSpec::REFERENCE, &mut out).is_err());
         assert!(out.points_in_ego.is_empty());
+    }
+
+    #[test]
+    fn full_batches_and_the_remainder_keep_order_and_match_f64() {
+        // 21 points: two full batches of 8 and a remainder of 5, with near and NaN points
+        // among them.
+        let points: Vec<Point> = (0..21)
+            .map(|i| match i {
+                3 | 17 => pt(0.5, -0.5, 1.0),
+                9 | 20 => pt(f32::NAN, 1.0, 1.0),
+                _ => pt(3.0 + i as f32, -2.5 * i as f32, 0.1 * i as f32),
+            })
+            .collect();
+        let ego_from_sensor =
+            Pose::from_translation_quaternion([0.9, 0.1, 1.8], [0.9, 0.05, -0.02, 0.4]).unwrap();
+        let world_from_key = Pose::from_xy_yaw(2411.0, 1180.0, 2.1);
+        let world_from_ego = Pose::from_xy_yaw(2409.5, 1181.0, 2.0);
+        let key = Sweep {
+            points_in_sensor: &[],
+            ego_from_sensor,
+            world_from_ego: world_from_key,
+            timestamp_s: 5.0,
+        };
+        let old = Sweep { points_in_sensor: &points, ego_from_sensor, world_from_ego, timestamp_s: 4.9 };
+        let acc = accumulate_sweeps(&[key, old], &SweepSpec::REFERENCE).unwrap();
+        assert_eq!((acc.stats.dropped_near_sensor, acc.stats.dropped_non_finite), (2, 2));
+        let want = world_from_key.inverse().then(&world_from_ego).then(&ego_from_sensor);
+        let kept: Vec<&Point> = points.iter().filter(|p| p.x_m.is_finite() && p.x_m > 1.0).collect();
+        assert_eq!(acc.points_in_ego.len(), kept.len());
+        for (p, q) in kept.iter().zip(&acc.points_in_ego) {
+            let w = want.transform_point([p.x_m as f64, p.y_m as f64, p.z_m as f64]);
+            assert_point(q, [w[0] as f32, w[1] as f32, w[2] as f32], 0.1);
+        }
     }
 
     #[test]
