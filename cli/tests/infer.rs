@@ -89,7 +89,9 @@ fn bad_input_is_one_line_and_a_non_zero_exit() {
     let out_png = dir.path().join("x.png").to_str().unwrap().to_string();
     let not_a_model = sweep.clone();
     let missing_dir = dir.path().join("missing/x.png").to_str().unwrap().to_string();
-    let cases: Vec<(Vec<&str>, Vec<(&str, &str)>, &str)> = vec![
+    // (arguments, environment, what the message must name)
+    type Case<'a> = (Vec<&'a str>, Vec<(&'a str, &'a str)>, &'a str);
+    let cases: Vec<Case<'_>> = vec![
         (
             vec!["--model", "/no/such/model.onnx", "--points", &sweep, "--out", &out_png],
             vec![],
