@@ -69,7 +69,13 @@ struct Size(u64, u64);
 
 /// A `k x k` convolution (padding `k / 2`, no bias) followed by a batch norm, on `input`;
 /// returns its cost and output size.
-fn conv_bn(input: Size, channels_in: usize, channels_out: usize, kernel: u64, stride: u64) -> (PartCost, Size) {
+fn conv_bn(
+    input: Size,
+    channels_in: usize,
+    channels_out: usize,
+    kernel: u64,
+    stride: u64,
+) -> (PartCost, Size) {
     let pad = kernel / 2;
     let out = |n: u64| (n + 2 * pad - kernel) / stride + 1;
     let size = Size(out(input.0), out(input.1));

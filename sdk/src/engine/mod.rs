@@ -24,9 +24,10 @@
 //! # Threads
 //! An [`Engine`] is `Send + Sync`: share it (e.g. in an `Arc`) between threads. ONNX Runtime
 //! sessions run one inference at a time (`Session::run` takes `&mut self`), so the engine
-//! holds a pool of [`EngineBuilder::with_sessions`] sessions; each call takes a free one and
-//! waits when all are busy (see [`pool`](self) docs in the source). Each session has
-//! [`EngineBuilder::with_threads`] intra-op threads.
+//! holds a pool of [`EngineBuilder::with_sessions`] sessions, each behind its own mutex. A
+//! call takes the first free session (starting from a rotating offset, so load spreads) and
+//! waits for one when all are busy: up to `k` inferences run at once. Each session has
+//! [`EngineBuilder::with_threads`] intra-op threads and its own copy of the weights.
 
 mod contract;
 mod frame;
