@@ -193,7 +193,9 @@ fn loss_decreases_and_resume_reproduces_the_uninterrupted_run() {
     let miou = |s: &lidar2map_export::train::checkpoint::LoopState| {
         s.validations.iter().map(|v| v.report.miou).collect::<Vec<_>>()
     };
-    assert_eq!(miou(&ckpt.state), miou(&part.state));
+    // serde_json's default float parsing may differ from the written value in the last ulp.
+    let (a, b) = (miou(&ckpt.state), miou(&part.state));
+    assert!(a.len() == b.len() && a.iter().zip(&b).all(|(x, y)| (x - y).abs() <= 1e-12), "{a:?} vs {b:?}");
     let (saved, loaded) = (all_params(&part.model), all_params(&ckpt.model));
     assert!(saved.len() > 10_000 && saved == loaded, "parameters changed in the checkpoint round trip");
 

@@ -190,7 +190,7 @@ mod tests {
     fn picture_orientation_forward_up_left_left() {
         let m = map();
         let s = TARGET_PIXELS / 20;
-        let points = [Point { x_m: -9.5, y_m: 4.5, z_m: 0.0, intensity: 1.0, time_lag_s: 0.0 }];
+        let points = [Point { x_m: -5.5, y_m: 4.5, z_m: 0.0, intensity: 1.0, time_lag_s: 0.0 }];
         let c = render_local_map(&m, Some(&points));
         let (ox, oy) = (MARGIN as i64, MARGIN as i64);
         let centre = |row: usize, col: usize| {
@@ -203,8 +203,9 @@ mod tests {
         let (x, y) = centre(5, 19);
         let px = c.get(x, y).unwrap();
         assert!(px[2] > px[0], "class 2 (blue) at the top, found {px:?}");
-        // The rear-left point (x = -9.5, y = 4.5) is near the bottom-left corner, in grey.
-        let (x, y) = (ox + s as i64 / 2, oy + (19 * s + s / 2) as i64);
+        // The rear-left point (x = -5.5, y = 4.5) is on the left edge, in the lower part (above
+        // the scale bar's backing in the bottom-left corner), in grey.
+        let (x, y) = (ox + s as i64 / 2, oy + (15 * s + s / 2) as i64);
         assert_eq!(c.get(x, y), Some(palette::POINT_GREY));
         assert!(c.width() > 10 * s + 100 && c.height() >= 20 * s);
         // A legend swatch of class 1 and the ego triangle exist.
