@@ -1,4 +1,5 @@
-//! Data: dataset loaders (nuScenes layout, Argoverse 2), HDMapNet ground truth, splits.
+//! Data: the synthetic nuScenes-layout world generator, dataset loaders (nuScenes layout,
+//! Argoverse 2), HDMapNet ground truth, splits.
 
 pub mod av2;
 pub mod geojson;
@@ -9,4 +10,5 @@ pub mod preview;
 pub mod rasterize;
 pub mod sample;
 pub mod split;
+pub mod synth;
 pub mod vehicle_gt;
