@@ -21,7 +21,6 @@ case "$cmd" in
     target/release/lidar2map export --preset cpu_small --untrained --out "$out/model"
     target/release/lidar2map infer --model "$out/model/student.fp16.onnx" --points "$sample" \
       --format nuscenes --ego-from-sensor "$lidar2ego" --out "$out/local_map.png" --labels "$out/labels.png"
-    echo "wrote $out/local_map.png and $out/labels.png"
     ;;
   test)
     scripts/provision-ort.sh
