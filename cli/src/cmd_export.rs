@@ -10,7 +10,8 @@ use lidar2map::{Error, Result};
 use lidar2map_export::model::params::trainable_params;
 use lidar2map_export::model::StudentConfig;
 use lidar2map_export::onnx::{
-    export_student, export_with_config, meta_for, untrained_student, write_atomic, CONFIG_FILE,
+    export_student, export_with_config, meta_for, untrained_student, write_atomic, ExportedModels,
+    CONFIG_FILE,
 };
 use lidar2map_export::train::checkpoint::load_student;
 
@@ -41,7 +42,7 @@ pub struct ExportArgs {
 /// Runs the export.
 pub fn run(args: &ExportArgs) -> Result<()> {
     if let Some(run_dir) = &args.run {
-        return export_run(run_dir, &args.out);
+        return export_run(run_dir, &args.out).map(|_| ());
     }
     if !args.untrained {
         return Err(Error::InvalidArgument(
@@ -82,7 +83,7 @@ pub fn run(args: &ExportArgs) -> Result<()> {
 
 /// Exports the student of a run's newest checkpoint, with the training configuration in the
 /// metadata and the student configuration beside the models.
-fn export_run(run_dir: &std::path::Path, out: &std::path::Path) -> Result<()> {
+pub fn export_run(run_dir: &std::path::Path, out: &std::path::Path) -> Result<ExportedModels> {
     let start = Instant::now();
     let (train_config, student, checkpoint) = load_student(run_dir)?;
     let mut meta = meta_for(&train_config.student, &checkpoint);
@@ -101,5 +102,5 @@ fn export_run(run_dir: &std::path::Path, out: &std::path::Path) -> Result<()> {
         exported.fp32.display(),
         exported.fp16.display()
     );
-    Ok(())
+    Ok(exported)
 }

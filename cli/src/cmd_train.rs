@@ -21,7 +21,7 @@ pub struct TrainArgs {
     /// Training configuration JSON (as written beside every checkpoint).
     #[arg(long, conflicts_with = "preset")]
     pub config: Option<PathBuf>,
-    /// Training preset: cpu_demo, paper_map, vehicle_setting_1 or vehicle_setting_2.
+    /// Training preset: cpu_demo, cpu_small, paper_map, vehicle_setting_1 or vehicle_setting_2.
     #[arg(long)]
     pub preset: Option<String>,
     /// Distillation mode override: baseline, pgf2m_only, feature_kd, logit_kd or all.

@@ -6,10 +6,14 @@ use clap::{Parser, Subcommand};
 
 mod cmd_ablate;
 mod cmd_bench;
+mod cmd_demo;
 mod cmd_export;
 mod cmd_generate;
 mod cmd_infer;
+mod cmd_map;
 mod cmd_train;
+mod scene;
+mod stage;
 
 /// LiDAR-only semantic road maps (LiDAR2Map, CVPR 2023): data, training, export, inference.
 #[derive(Debug, Parser)]
@@ -21,6 +25,9 @@ struct Cli {
 
 #[derive(Debug, Subcommand)]
 enum Command {
+    /// The whole product in one command: data, training with distillation, ONNX export, FP16
+    /// inference in the SDK and a global map (each stage cached).
+    Demo(cmd_demo::DemoArgs),
     /// Generate a synthetic driving dataset in the nuScenes layout (LiDAR, cameras, HD maps).
     Generate(cmd_generate::Args),
     /// Train the student with the camera teacher (or print a model summary with --summary).
@@ -31,6 +38,8 @@ enum Command {
     Export(cmd_export::ExportArgs),
     /// Run a student model on one LiDAR sweep and draw the local map (PNG).
     Infer(cmd_infer::InferArgs),
+    /// Map one scene: the model over its keyframes, fused into a global map (tiles + PNG).
+    Map(cmd_map::MapArgs),
     /// Measure frames per second, per-stage time and SDK overhead of a model.
     Bench(cmd_bench::BenchArgs),
 }
@@ -38,11 +47,13 @@ enum Command {
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
+        Command::Demo(args) => cmd_demo::run(&args),
         Command::Generate(args) => cmd_generate::run(args),
         Command::Train(args) => cmd_train::run(&args),
         Command::Ablate(args) => cmd_ablate::run(&args),
         Command::Export(args) => cmd_export::run(&args),
         Command::Infer(args) => cmd_infer::run(&args),
+        Command::Map(args) => cmd_map::run(&args),
         Command::Bench(args) => cmd_bench::run(&args),
     };
     match result {

@@ -7,12 +7,11 @@ use lidar2map::local_map::LocalMap;
 use lidar2map::model_meta::{map_classes, ModelMeta};
 use lidar2map::pillars::pillarize;
 use lidar2map::points::{read_points, Point, PointFormat};
-use lidar2map::pose::Pose;
 use lidar2map::render::{read_labels_png, render_local_map, write_labels_png};
-use lidar2map::sweeps::{accumulate_sweeps, Sweep};
 use lidar2map::ErrorCode;
 use lidar2map_export::model::StudentConfig;
 use lidar2map_export::onnx::{export_untrained, rewrite, ExportedModels};
+use lidar2map_tests::{nuscenes_points_in_ego, shared_dir};
 use onnx_ir::{Message, ModelProto};
 
 /// Exports the untrained `cpu_small` student into a fresh temporary folder.
@@ -136,38 +135,6 @@ fn another_runtime_library_is_refused_with_its_path() {
         .unwrap_err();
     assert_eq!(e.code(), ErrorCode::RuntimeLibrary, "{e}");
     assert!(e.to_string().contains("/nonexistent/libonnxruntime.so.1.31.1"), "{e}");
-}
-
-fn shared_dir() -> PathBuf {
-    std::env::var_os("LIDAR2MAP_SHARED_DIR")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared"))
-}
-
-/// The nuScenes sample's LIDAR_TOP sweep in the ego frame (its `lidar2ego` from info.json),
-/// near-sensor points removed as in training.
-fn nuscenes_points_in_ego() -> Vec<Point> {
-    let dir = shared_dir().join("data/nuscenes-sample");
-    // The file holds NaN box velocities (Python's JSON); they are not needed here.
-    let text = std::fs::read_to_string(dir.join("info.json")).unwrap().replace("NaN", "null");
-    let info: serde_json::Value = serde_json::from_str(&text).unwrap();
-    let lidar = &info["data_list"][0]["lidar_points"];
-    let m: Vec<Vec<f64>> = serde_json::from_value(lidar["lidar2ego"].clone()).unwrap();
-    let mut rows = [[0f64; 4]; 4];
-    for (r, row) in m.iter().enumerate() {
-        rows[r].copy_from_slice(row);
-    }
-    let ego_from_sensor = Pose::from_matrix_row_major(&rows).unwrap();
-    let cloud =
-        read_points(dir.join(lidar["lidar_path"].as_str().unwrap()), PointFormat::NuScenesBin).unwrap();
-    assert_eq!(cloud.len(), 34_688);
-    let sweep = Sweep {
-        points_in_sensor: &cloud.points,
-        ego_from_sensor,
-        world_from_ego: Pose::identity(),
-        timestamp_s: 0.0,
-    };
-    accumulate_sweeps(&[sweep], &lidar2map::model_meta::SweepSpec::REFERENCE).unwrap().points_in_ego
 }
 
 /// The first Argoverse 2 sweep, as stored (ego frame, 99,229 points).

@@ -86,6 +86,42 @@ impl Default for RasterOptions {
     }
 }
 
+/// Width in cells of a line OpenCV draws with `thickness` (see [`RasterOptions::thickness_px`]).
+fn opencv_width_cells(thickness: u32) -> u32 {
+    if thickness <= 1 {
+        1
+    } else {
+        2 * thickness.div_ceil(2) + 1
+    }
+}
+
+/// The smallest thickness whose drawn width is nearest to `width_m` at `resolution_m`.
+fn thickness_for_width(width_m: f64, resolution_m: f64) -> u32 {
+    let error = |t: u32| (f64::from(opencv_width_cells(t)) * resolution_m - width_m).abs();
+    (1..=64u32).fold(1, |best, t| if error(t) < error(best) - 1e-9 { t } else { best })
+}
+
+impl RasterOptions {
+    /// HDMapNet's line widths kept in metres at another grid resolution: its lines are 7 cells
+    /// (1.05 m) and its overlap filter 11 cells (1.65 m) at 0.15 m; at `resolution_m` the
+    /// thicknesses whose drawn widths are nearest to those are used (at 0.15 m exactly the
+    /// default 5 and 4; at 0.3 m 3-cell lines and a 5-cell filter; at 0.5 m 3 and 3). A line
+    /// width fixed in cells would make the lines of a coarse grid metres wide.
+    pub fn for_resolution(resolution_m: f32) -> Self {
+        let res = f64::from(resolution_m);
+        let d = RasterOptions::default();
+        if !(res.is_finite() && res > 0.0) {
+            return d;
+        }
+        let line = thickness_for_width(0.15 * f64::from(opencv_width_cells(d.thickness_px)), res);
+        let filter = thickness_for_width(
+            0.15 * f64::from(opencv_width_cells(d.thickness_px + d.filter_extra_px)),
+            res,
+        );
+        RasterOptions { thickness_px: line, filter_extra_px: filter.saturating_sub(line), ..d }
+    }
+}
+
 /// Map ground truth on a grid.
 #[derive(Clone, Debug, PartialEq)]
 pub struct MapLabels {
@@ -408,6 +444,19 @@ mod tests {
             z_max_m: 10.0,
             resolution_m: 0.5,
         }
+    }
+
+    #[test]
+    fn line_widths_keep_their_metres_at_other_resolutions() {
+        assert_eq!(RasterOptions::for_resolution(0.15), RasterOptions::default());
+        let at = |r: f32| {
+            let o = RasterOptions::for_resolution(r);
+            (opencv_width_cells(o.thickness_px), opencv_width_cells(o.thickness_px + o.filter_extra_px))
+        };
+        assert_eq!(at(0.3), (3, 5));
+        assert_eq!(at(0.5), (3, 3));
+        assert_eq!(at(0.25), (5, 7));
+        assert_eq!(RasterOptions::for_resolution(f32::NAN), RasterOptions::default());
     }
 
     #[test]

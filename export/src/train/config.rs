@@ -135,7 +135,8 @@ pub struct TrainConfig {
 }
 
 /// Names accepted by [`TrainConfig::preset`].
-pub const TRAIN_PRESETS: [&str; 4] = ["cpu_demo", "paper_map", "vehicle_setting_1", "vehicle_setting_2"];
+pub const TRAIN_PRESETS: [&str; 5] =
+    ["cpu_demo", "cpu_small", "paper_map", "vehicle_setting_1", "vehicle_setting_2"];
 
 /// The nuScenes camera channels in the order cameras are added (front, back, then the sides).
 pub const CAMERA_ORDER: [&str; 6] =
@@ -172,19 +173,39 @@ impl TrainConfig {
         Self::around(StudentConfig::vehicle_setting_2(), CameraLssConfig::new(frustum), 2)
     }
 
-    /// The 2-core CPU demo: the `cpu_small` student's grid (100 x 200 cells at 0.3 m, 3-layer
-    /// FPD) at half its widths (about 3.5 GMAC per frame instead of 13.7), one front camera at
-    /// 64 x 176 (stride 8, 1 m depth bins over [1, 31) m), a light image encoder, batch 2, 300
-    /// steps, validation every 50.
+    /// The camera branch of the CPU presets: one front camera at 64 x 176 (stride 8, 1 m depth
+    /// bins over [1, 31) m) and a light image encoder.
+    fn cpu_camera() -> CameraLssConfig {
+        let frustum = FrustumConfig::new(64, 176).with_depth_max_m(31.0).with_depth_step_m(1.0);
+        CameraLssConfig::new(frustum)
+            .with_encoder(ImageEncoderConfig::new().with_width(16).with_blocks_per_stage(1))
+    }
+
+    /// The demo on 2 CPU cores: the edge student ([`StudentConfig::edge`]: 60 m x 30 m at 0.5 m,
+    /// 60 x 120 cells, 3-layer BEV-FPD, 0.41 GMAC per frame) with a one-camera teacher (see
+    /// [`TrainConfig::cpu_small`] for the camera), batch 2, learning rate 2e-3 (the paper's
+    /// PointPillars rate), 600 steps, validation every 100.
     ///
     /// The feature distillation's L1 sum (the reference's: summed over channels and cells,
-    /// divided by the batch) is about 1e4 times the segmentation loss at this size, so its
-    /// weight is 4e-5 (instead of 0.4) to keep it comparable, and the teacher's affinity maps
+    /// divided by the batch) is thousands of times the segmentation loss at this size, so its
+    /// weight is 1e-4 (instead of 0.4) to keep it comparable, and the teacher's affinity maps
     /// are detached (the feature term teaches the student only).
     pub fn cpu_demo() -> Self {
-        let frustum = FrustumConfig::new(64, 176).with_depth_max_m(31.0).with_depth_step_m(1.0);
-        let camera = CameraLssConfig::new(frustum)
-            .with_encoder(ImageEncoderConfig::new().with_width(16).with_blocks_per_stage(1));
+        let mut config =
+            Self::around(StudentConfig::edge(), Self::cpu_camera(), 1).with_steps(600).with_val_every(100);
+        config.optim.learning_rate = 2e-3;
+        config.teacher.attention_reduction = 4;
+        config.loss.feature_kd_weight = 1e-4;
+        config.loss.feature_kd.detach_teacher = true;
+        config
+    }
+
+    /// The full-width CPU comparison of the demo: the `cpu_small` student's grid (100 x 200
+    /// cells at 0.3 m, 3-layer FPD) at half its widths (about 3.4 GMAC per frame), the same
+    /// one-camera teacher, optimiser and budget as [`TrainConfig::cpu_demo`] (so the two
+    /// students compare under equal budgets). The feature-distillation weight is 4e-5 (the L1
+    /// sum grows with the cells).
+    pub fn cpu_small() -> Self {
         let mut student = StudentConfig::cpu_small();
         student.widths = StudentWidths {
             point: 16,
@@ -194,7 +215,11 @@ impl TrainConfig {
             fpd_stages: [16, 32, 48, 64, 64, 64],
             fpd_head: [32, 16],
         };
-        let mut config = Self::around(student, camera, 1).with_steps(300).with_val_every(50);
+        let demo = Self::cpu_demo();
+        let mut config = Self::around(student, Self::cpu_camera(), 1)
+            .with_steps(demo.steps)
+            .with_val_every(demo.val_every);
+        config.optim = demo.optim;
         config.teacher.attention_reduction = 8;
         config.loss.feature_kd_weight = 4e-5;
         config.loss.feature_kd.detach_teacher = true;
@@ -205,6 +230,7 @@ impl TrainConfig {
     pub fn preset(name: &str) -> Result<Self> {
         match name {
             "cpu_demo" => Ok(Self::cpu_demo()),
+            "cpu_small" => Ok(Self::cpu_small()),
             "paper_map" => Ok(Self::paper_map()),
             "vehicle_setting_1" => Ok(Self::vehicle_setting_1()),
             "vehicle_setting_2" => Ok(Self::vehicle_setting_2()),
@@ -360,7 +386,7 @@ mod tests {
 
     #[test]
     fn modes_switch_terms_and_bad_fields_are_named() {
-        let mut c = TrainConfig::cpu_demo();
+        let mut c = TrainConfig::cpu_small();
         c.distillation = Distillation::FeatureKd;
         let l = c.effective_loss();
         assert!(l.feature_kd_weight > 0.0 && l.logit_kd_weight == 0.0);

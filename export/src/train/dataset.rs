@@ -12,7 +12,7 @@ use lidar2map::{Error, Result};
 use rayon::prelude::*;
 
 use crate::data::nuscenes::NuScenesDataset;
-use crate::data::rasterize::MapGeometry;
+use crate::data::rasterize::{MapGeometry, RasterOptions};
 use crate::data::sample::{FrameRecord, SampleOptions, TrainingSample};
 use crate::data::split::split_scenes;
 use crate::model::init::fnv1a;
@@ -239,6 +239,7 @@ pub fn cache_key(config: &TrainConfig, version: &str) -> String {
         "sweeps": config.sweeps,
         "cameras": config.camera_channels(),
         "frustum": config.teacher.camera.frustum,
+        "raster": format!("{:?}", RasterOptions::for_resolution(config.student.grid.resolution_m)),
     });
     format!("{:016x}", fnv1a(parts.to_string().as_bytes()))
 }
@@ -256,6 +257,7 @@ pub fn prepare_frame(
     let vehicles = config.student.classes.len() == 2;
     let opts = SampleOptions {
         load_points: true,
+        raster: RasterOptions::for_resolution(grid.resolution_m),
         map_grid: (!vehicles).then_some(grid),
         vehicle_grid: vehicles.then_some(grid),
         ..SampleOptions::default()

@@ -139,7 +139,24 @@ fn draw_scale_bar(canvas: &mut Canvas, grid: &crate::grid::GridSpec, s: usize, x
 /// # Errors
 /// [`Error::Io`] naming the file.
 pub fn write_labels_png(map: &LocalMap, path: impl AsRef<Path>) -> Result<()> {
-    png_file::write_png(path.as_ref(), map.cols(), map.rows(), png::ColorType::Grayscale, map.labels())
+    write_label_raster_png(map.labels(), map.rows(), map.cols(), path)
+}
+
+/// Writes any label raster (`[rows, cols]` class indices, row-major, e.g. a ground truth on a
+/// local map's grid) in the layout of [`write_labels_png`].
+///
+/// # Errors
+/// [`Error::InvalidArgument`] when `labels` is not `rows * cols` long; [`Error::Io`] naming the
+/// file.
+pub fn write_label_raster_png(labels: &[u8], rows: usize, cols: usize, path: impl AsRef<Path>) -> Result<()> {
+    if labels.len() != rows * cols {
+        return Err(Error::InvalidArgument(format!(
+            "label PNG {}: {} labels, expected {rows} x {cols}",
+            path.as_ref().display(),
+            labels.len()
+        )));
+    }
+    png_file::write_png(path.as_ref(), cols, rows, png::ColorType::Grayscale, labels)
 }
 
 /// Reads a label PNG written by [`write_labels_png`]: `(rows, cols, labels [rows, cols])`.

@@ -5,6 +5,7 @@
 //! maps, evaluation plots) can use them.
 
 pub mod canvas;
+pub mod compare;
 pub mod font;
 pub mod legend;
 pub mod local_map;
@@ -12,6 +13,7 @@ pub mod palette;
 mod png_file;
 
 pub use canvas::Canvas;
+pub use compare::{render_comparison, render_world_comparison};
 pub use legend::{legend, legend_size};
-pub use local_map::{read_labels_png, render_local_map, write_labels_png};
+pub use local_map::{read_labels_png, render_local_map, write_label_raster_png, write_labels_png};
 pub use palette::class_colour;

@@ -44,6 +44,27 @@ pub fn mix(a: [u8; 3], b: [u8; 3], t: f32) -> [u8; 3] {
     [m(a[0], b[0]), m(a[1], b[1]), m(a[2], b[2])]
 }
 
+/// A LiDAR point's colour from its intensity (nuScenes 0..255 scale: dark blue, cyan, green,
+/// yellow, red from 100 up).
+pub fn intensity_colour(intensity: f32) -> [u8; 3] {
+    let t = if intensity.is_nan() { 0.0 } else { (intensity / 100.0).clamp(0.0, 1.0) };
+    let stops: [(f32, [f32; 3]); 5] = [
+        (0.0, [40.0, 50.0, 160.0]),
+        (0.12, [40.0, 150.0, 230.0]),
+        (0.3, [60.0, 210.0, 120.0]),
+        (0.55, [250.0, 220.0, 40.0]),
+        (1.0, [240.0, 40.0, 30.0]),
+    ];
+    for w in stops.windows(2) {
+        let ((a, ca), (b, cb)) = (w[0], w[1]);
+        if t <= b {
+            let k = (t - a) / (b - a);
+            return [0, 1, 2].map(|i| (ca[i] + (cb[i] - ca[i]) * k).round() as u8);
+        }
+    }
+    [240, 40, 30]
+}
+
 /// HSV (hue in degrees, saturation and value in [0, 1]) to RGB.
 pub fn hsv_to_rgb(hue_deg: f32, saturation: f32, value: f32) -> [u8; 3] {
     let h = hue_deg.rem_euclid(360.0) / 60.0;
@@ -84,5 +105,12 @@ mod tests {
         assert_eq!(hsv_to_rgb(0.0, 1.0, 1.0), [255, 0, 0]);
         assert_eq!(hsv_to_rgb(120.0, 1.0, 1.0), [0, 255, 0]);
         assert_eq!(hsv_to_rgb(240.0, 1.0, 1.0), [0, 0, 255]);
+    }
+
+    #[test]
+    fn intensity_colours_run_blue_to_red() {
+        assert_eq!(intensity_colour(0.0), [40, 50, 160]);
+        assert_eq!(intensity_colour(255.0), [240, 40, 30]);
+        assert_eq!(intensity_colour(f32::NAN), [40, 50, 160]);
     }
 }

@@ -12,25 +12,7 @@ use crate::data::rasterize::MapLabels;
 use lidar2map::points::Point;
 use lidar2map::{GridSpec, Result};
 
-/// A colour for LiDAR intensity (0 dark blue, about 50 yellow, 100 and more red).
-pub fn intensity_colour(v: f32) -> [u8; 3] {
-    let t = (v / 100.0).clamp(0.0, 1.0);
-    let stops: [(f32, [f32; 3]); 5] = [
-        (0.0, [40.0, 50.0, 160.0]),
-        (0.12, [40.0, 150.0, 230.0]),
-        (0.3, [60.0, 210.0, 120.0]),
-        (0.55, [250.0, 220.0, 40.0]),
-        (1.0, [240.0, 40.0, 30.0]),
-    ];
-    for w in stops.windows(2) {
-        let ((a, ca), (b, cb)) = (w[0], w[1]);
-        if t <= b {
-            let k = (t - a) / (b - a);
-            return [0, 1, 2].map(|i| (ca[i] + (cb[i] - ca[i]) * k) as u8);
-        }
-    }
-    [240, 40, 30]
-}
+pub use lidar2map::render::palette::intensity_colour;
 
 /// Sets a pixel given signed coordinates (ignored outside the picture).
 fn put(pic: &mut Picture, x: f64, y: f64, c: [u8; 3]) {
