@@ -32,6 +32,10 @@ pub struct BenchArgs {
     /// Intra-op threads of the ONNX Runtime session (default: ONNX Runtime's choice).
     #[arg(long)]
     pub threads: Option<usize>,
+    /// Turn off ONNX Runtime's spinning of idle intra-op threads (helps when all cores are
+    /// threads and other work shares them).
+    #[arg(long)]
+    pub no_spin: bool,
     /// Timed frames (the medians are over these).
     #[arg(long, default_value_t = 20)]
     pub frames: usize,
@@ -81,6 +85,9 @@ pub fn run(args: &BenchArgs) -> Result<()> {
     let provider = Provider::parse(&args.provider)?;
     let load_start = Instant::now();
     let mut builder = Engine::builder(&args.model).with_provider(provider);
+    if args.no_spin {
+        builder = builder.with_spinning(false);
+    }
     if let Some(t) = args.threads {
         builder = builder.with_threads(t);
     }
@@ -96,7 +103,7 @@ pub fn run(args: &BenchArgs) -> Result<()> {
     let synthetic = synthetic_sweep(34_688);
     let load_points = |path: &Path, format: PointFormat| read_points(path, format).map(|c| c.points);
 
-    let mut bare = if args.no_bare { None } else { Some(bare_session(&engine, args.threads)?) };
+    let mut bare = if args.no_bare { None } else { Some(bare_session(&engine, args.threads, args.no_spin)?) };
     let total = args.warmup + args.frames;
     let bar = ProgressBar::new(total as u64).with_style(
         ProgressStyle::with_template("{bar:30} {pos}/{len} frames [{elapsed} < {eta}] {msg}")
@@ -198,13 +205,16 @@ fn parse_format(name: &str) -> Result<PointFormat> {
 }
 
 /// A plain ONNX Runtime session of the engine's model, configured like the engine's.
-fn bare_session(engine: &Engine, threads: Option<usize>) -> Result<Session> {
+fn bare_session(engine: &Engine, threads: Option<usize>, no_spin: bool) -> Result<Session> {
     let env = runtime::environment(None)?;
     let setup = |e: String| Error::Internal(format!("configuring the bare ONNX Runtime session: {e}"));
     let mut builder = Session::builder(&env).map_err(|e| setup(e.to_string()))?;
     builder = builder.with_inter_threads(1).map_err(|e| setup(e.to_string()))?;
     if let Some(t) = threads {
         builder = builder.with_intra_threads(t).map_err(|e| setup(e.to_string()))?;
+    }
+    if no_spin {
+        builder = builder.with_intra_op_spinning(false).map_err(|e| setup(e.to_string()))?;
     }
     lidar2map::engine::provider::register(&mut builder, engine.provider())?;
     let path = engine.model_path();

@@ -26,6 +26,7 @@ use lidar2map_export::onnx::write_atomic;
 use lidar2map_export::train::{prepare_dataset, train, RunOptions, TrainConfig};
 
 use crate::cmd_export::export_run;
+use crate::cmd_map::DEFAULT_MAX_RANGE_M;
 use crate::scene::{class_ious, run_scene, write_scene_map, SceneOptions};
 use crate::stage::{Stage, Stamp};
 
@@ -279,7 +280,13 @@ fn stage_evaluate(
     let mut frames_json = Vec::new();
     let mut fused = None;
     for scene in &split.val {
-        let plain = SceneOptions { frames_dir: None, progress: true, storage: Some(Storage::F16), clamp: None };
+        let plain = SceneOptions {
+            frames_dir: None,
+            progress: true,
+            storage: Some(Storage::F16),
+            clamp: None,
+            max_range_m: None,
+        };
         let r32 = run_scene(&fp32, &dataset, scene, &plain)?;
         pooled[0].merge(&r32.single_frame_counts)?;
         fps[0] += r32.engine_fps / split.val.len() as f64;
@@ -323,6 +330,7 @@ fn stage_evaluate(
             "single_frame": fused.single_frame,
             "mean_frame_miou": fused.mean_frame_miou,
             "storage": "f16",
+            "max_range_m": DEFAULT_MAX_RANGE_M,
             "tiles": fused.map.tile_count(),
         },
         "fps": {

@@ -39,6 +39,11 @@ pub struct MapArgs {
     /// Log-odds clamping bounds of the global map, `MIN,MAX` (default: the SDK's, -2,3.5).
     #[arg(long, allow_hyphen_values = true)]
     pub clamp: Option<String>,
+    /// Integrate only local-map cells within this distance of the ego, metres (0: the whole
+    /// local map). The student's far cells are its weakest: on the synthetic validation scene
+    /// 15 m gave a fused mIoU of 65.0 % against 49.1 % with the whole 60 m x 30 m map.
+    #[arg(long, default_value_t = DEFAULT_MAX_RANGE_M)]
+    pub max_range: f64,
     /// Intra-op threads of ONNX Runtime.
     #[arg(long)]
     pub threads: Option<usize>,
@@ -46,6 +51,9 @@ pub struct MapArgs {
     #[arg(long, default_value = "cpu")]
     pub provider: String,
 }
+
+/// The default range of the local-map cells fused into the global map, metres.
+pub const DEFAULT_MAX_RANGE_M: f64 = 15.0;
 
 /// Parses `f16` / `f32`.
 pub fn parse_storage(text: &str) -> Result<Storage> {
@@ -80,6 +88,7 @@ pub fn run(args: &MapArgs) -> Result<()> {
         progress: true,
         storage: Some(storage),
         clamp: args.clamp.as_deref().map(parse_clamp).transpose()?,
+        max_range_m: (args.max_range > 0.0).then_some(args.max_range),
     };
     let mut result = run_scene(&engine, &dataset, &args.scene, &options)?;
     write_scene_map(&mut result, &args.scene, &args.out)?;

@@ -38,6 +38,8 @@ pub struct SceneOptions {
     pub storage: Option<Storage>,
     /// Log-odds clamping bounds (min, max); the SDK's defaults when `None`.
     pub clamp: Option<(f32, f32)>,
+    /// Integrate only local-map cells within this range of the ego (metres).
+    pub max_range_m: Option<f64>,
 }
 
 /// One keyframe's result.
@@ -184,6 +186,7 @@ pub fn run_scene(
     if let Some((min, max)) = options.clamp {
         (config.log_odds_min, config.log_odds_max) = (min, max);
     }
+    config.max_range_m = options.max_range_m;
     let mut global = GlobalMap::new(config)?;
     let sample_options = SampleOptions {
         load_points: true,

@@ -55,6 +55,7 @@ pub struct EngineBuilder {
     fallback: bool,
     runtime_library: Option<PathBuf>,
     sessions: usize,
+    spinning: Option<bool>,
 }
 
 impl EngineBuilder {
@@ -81,6 +82,16 @@ impl EngineBuilder {
     /// The ONNX Runtime library file to load (default: see [`runtime`]).
     pub fn with_runtime_library(mut self, path: impl Into<PathBuf>) -> Self {
         self.runtime_library = Some(path.into());
+        self
+    }
+
+    /// Whether ONNX Runtime's intra-op threads spin while they wait for work (default: ONNX
+    /// Runtime's, which spins). Spinning shortens each run on an otherwise idle machine; when
+    /// every core is busy (all cores as intra-op threads beside other work, or several
+    /// sessions at once) the spinning threads take time from the threads doing the work, so
+    /// turn it off there.
+    pub fn with_spinning(mut self, spinning: bool) -> Self {
+        self.spinning = Some(spinning);
         self
     }
 
@@ -116,14 +127,14 @@ impl EngineBuilder {
         });
 
         let (first, provider, fallback_reason) =
-            match create_session(&env, &path, &bytes, threads, self.provider) {
+            match create_session(&env, &path, &bytes, threads, self.spinning, self.provider) {
                 Ok(s) => (s, self.provider, None),
                 Err(e)
                     if self.fallback
                         && self.provider != Provider::Cpu
                         && e.code() == crate::ErrorCode::Provider =>
                 {
-                    let s = create_session(&env, &path, &bytes, threads, Provider::Cpu)?;
+                    let s = create_session(&env, &path, &bytes, threads, self.spinning, Provider::Cpu)?;
                     (s, Provider::Cpu, Some(e.to_string()))
                 }
                 Err(e) => return Err(e),
@@ -132,7 +143,7 @@ impl EngineBuilder {
         let output_shape = contract::check_io(&path, &first, &meta)?;
         let mut sessions = vec![first];
         for _ in 1..self.sessions {
-            sessions.push(create_session(&env, &path, &bytes, threads, provider)?);
+            sessions.push(create_session(&env, &path, &bytes, threads, self.spinning, provider)?);
         }
         let engine = Engine {
             path,
@@ -160,6 +171,7 @@ fn create_session(
     path: &Path,
     bytes: &[u8],
     threads: Option<usize>,
+    spinning: Option<bool>,
     provider: Provider,
 ) -> Result<Session> {
     let setup = |e: String| Error::Internal(format!("configuring an ONNX Runtime session: {e}"));
@@ -167,6 +179,9 @@ fn create_session(
     builder = builder.with_inter_threads(1).map_err(|e| setup(e.to_string()))?;
     if let Some(t) = threads {
         builder = builder.with_intra_threads(t).map_err(|e| setup(e.to_string()))?;
+    }
+    if let Some(spin) = spinning {
+        builder = builder.with_intra_op_spinning(spin).map_err(|e| setup(e.to_string()))?;
     }
     provider::register(&mut builder, provider)?;
     builder.commit_from_memory(bytes).map_err(|e| Error::Model {
@@ -199,6 +214,7 @@ impl Engine {
             fallback: false,
             runtime_library: None,
             sessions: 1,
+            spinning: None,
         }
     }
 

@@ -48,6 +48,12 @@ pub struct GlobalMapConfig {
     pub log_odds_max: f32,
     /// Storage type of the log-odds.
     pub storage: Storage,
+    /// Only local-map cells whose centres lie within this distance of the ego origin are
+    /// integrated (`None`: the whole local map). LiDAR returns thin out with range, so a
+    /// student's far cells are its least reliable; cells beyond the range are left unobserved
+    /// by that local map rather than filled with weak evidence.
+    #[serde(default)]
+    pub max_range_m: Option<f64>,
 }
 
 /// Largest tile edge accepted, cells (a tile's cell index must fit a `u32`; 4096 x 4096 x classes
@@ -67,6 +73,7 @@ impl GlobalMapConfig {
             log_odds_min: -2.0,
             log_odds_max: 3.5,
             storage: Storage::F16,
+            max_range_m: None,
         }
     }
 
@@ -125,6 +132,11 @@ impl GlobalMapConfig {
                 "finite values with min < max",
                 format!("{} / {}", self.log_odds_min, self.log_odds_max),
             );
+        }
+        if let Some(r) = self.max_range_m {
+            if !(r.is_finite() && r > 0.0) {
+                return bad("max_range_m", "a finite range > 0 m (or none)", r.to_string());
+            }
         }
         for (i, (&p, l)) in self.prior_probabilities.iter().zip(self.prior_log_odds()).enumerate() {
             if !(p > 0.0 && p < 1.0 && (self.log_odds_min..=self.log_odds_max).contains(&l)) {

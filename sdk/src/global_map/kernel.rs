@@ -310,7 +310,7 @@ mod tests {
         interleave_portable(&p, 4, &mut portable);
         assert_eq!(portable, interleaved);
 
-        let plan = WarpPlan::new(&grid, &pose.to_bev(), 0.15, 64).unwrap();
+        let plan = WarpPlan::new(&grid, &pose.to_bev(), 0.15, 64, None).unwrap();
         let prior = vec![(0.25f32 / 0.75).ln(); 4];
         let update =
             Update { prior_row: prior.repeat(64), prior_log_odds: prior.clone(), min: -2.0, max: 3.5 };

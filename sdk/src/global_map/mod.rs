@@ -170,7 +170,13 @@ impl GlobalMap {
         if ![bev.x_m, bev.y_m, bev.yaw_rad].iter().all(|v| v.is_finite()) {
             return Err(Error::InvalidArgument(format!("world_from_ego: not finite: {bev:?}")));
         }
-        let plan = WarpPlan::new(local.grid, &bev, self.config.resolution_m, self.config.tile_cells)?;
+        let plan = WarpPlan::new(
+            local.grid,
+            &bev,
+            self.config.resolution_m,
+            self.config.tile_cells,
+            self.config.max_range_m,
+        )?;
         let stats = IntegrateStats { tiles: plan.tiles.len(), cells: plan.cells() };
         let chunk = self.tiles.max_resident().min(plan.tiles.len()).max(1);
         kernel::interleave_classes(local.probabilities, local.classes, &mut self.interleaved);

@@ -102,12 +102,15 @@ pub(crate) struct WarpPlan {
 
 impl WarpPlan {
     /// Plans the warp of a local map on `grid` taken at `world_from_ego` (BEV) into world cells
-    /// of `resolution_m`, tiles of `tile_cells`.
+    /// of `resolution_m`, tiles of `tile_cells`; with `max_range_m`, only world cells whose
+    /// centres lie within that distance of the ego origin (a disc, so each row's part is still
+    /// one span).
     pub(crate) fn new(
         grid: &GridSpec,
         world_from_ego: &BevPose,
         resolution_m: f64,
         tile_cells: usize,
+        max_range_m: Option<f64>,
     ) -> Result<Self> {
         let (rows, cols) = (grid.rows(), grid.cols());
         let local_res = grid.resolution_m as f64;
@@ -185,6 +188,17 @@ impl WarpPlan {
                     }
                     while c1 >= c0 && !inside32(fx0_32, fy0_32, c1) {
                         c1 -= 1;
+                    }
+                    if let Some(r) = max_range_m {
+                        // Centres (x - ego_x)^2 + dy^2 <= r^2: a chord of the disc.
+                        let dy = y_world - world_from_ego.y_m;
+                        if dy.abs() > r {
+                            continue;
+                        }
+                        let half = (r * r - dy * dy).sqrt();
+                        let col_of = |x: f64| x / resolution_m - (tx * n) as f64 - 0.5;
+                        c0 = c0.max(col_of(world_from_ego.x_m - half).ceil() as i64);
+                        c1 = c1.min(col_of(world_from_ego.x_m + half).floor() as i64);
                     }
                     if c0 <= c1 {
                         spans.push(RowSpan {
@@ -273,6 +287,28 @@ mod tests {
         for (x, y) in [(-30.05, 0.0), (30.05, 0.0), (0.0, -15.05), (0.0, 15.05)] {
             assert_eq!(map.cell_at(x + tx, y + ty).unwrap().observations, 0, "({x}, {y})");
         }
+    }
+
+    #[test]
+    fn a_range_limit_integrates_only_the_disc_around_the_ego() {
+        let grid = GridSpec::MAP_SETTING;
+        let p = random_local_map(&grid, 5);
+        let config = GlobalMapConfig { max_range_m: Some(10.0), ..GlobalMapConfig::map_setting() };
+        let mut map = GlobalMap::new(config).unwrap();
+        let (ex, ey) = (40.0, -12.0);
+        let stats =
+            map.integrate(LocalMapView::new(&grid, 4, &p).unwrap(), &Pose::from_xy_yaw(ex, ey, 0.7)).unwrap();
+        // About pi r^2 / res^2 cells (the disc lies inside the 60 m x 30 m footprint).
+        let disc = std::f64::consts::PI * 100.0 / (0.15 * 0.15);
+        assert!((stats.cells as f64 - disc).abs() < 0.01 * disc, "{} cells vs {disc:.0}", stats.cells);
+        for (dx, dy, inside) in
+            [(9.8, 0.0, true), (0.0, -9.8, true), (7.0, 7.0, true), (10.3, 0.0, false), (7.4, 7.4, false)]
+        {
+            let n = map.cell_at(ex + dx, ey + dy).unwrap().observations;
+            assert_eq!(n > 0, inside, "({dx}, {dy}) from the ego: {n} observations");
+        }
+        let bad = GlobalMapConfig { max_range_m: Some(-1.0), ..GlobalMapConfig::map_setting() };
+        assert!(bad.validate().unwrap_err().to_string().contains("max_range_m"));
     }
 
     #[test]

@@ -140,8 +140,10 @@ pub fn render_world_comparison(
             rows * cols
         )));
     }
+    // Large rasters: one pixel per `stride` cells; small ones: `zoom` pixels per cell.
     let stride = rows.max(cols).div_ceil(WORLD_PANEL_MAX_PX).max(1);
-    let (panel_w, panel_h) = (cols.div_ceil(stride), rows.div_ceil(stride));
+    let zoom = (WORLD_PANEL_MAX_PX / rows.max(cols).max(1)).clamp(1, 4);
+    let (panel_w, panel_h) = (cols.div_ceil(stride) * zoom, rows.div_ceil(stride) * zoom);
     let mut entries: Vec<(String, [u8; 3])> =
         class_names
             .iter()
@@ -163,7 +165,7 @@ pub fn render_world_comparison(
     let height = MARGIN + TITLE + panel_h.max(legend_h) + MARGIN + caption_h + MARGIN;
     let mut canvas = Canvas::new(width, height, palette::BACKGROUND);
     let top = (MARGIN + TITLE) as i64;
-    let m_per_px = fused.resolution_m * stride as f64;
+    let m_per_px = fused.resolution_m * stride as f64 / zoom as f64;
     for (k, (title, labels)) in
         [("FUSED GLOBAL MAP", &fused.labels[..]), ("GROUND TRUTH", truth_labels)].into_iter().enumerate()
     {
@@ -178,7 +180,8 @@ pub fn render_world_comparison(
                     continue;
                 }
                 let colour = if label == 0 { palette::PANEL } else { class_colour(label as usize) };
-                canvas.set(x0 + (col / stride) as i64, top + (panel_h - 1 - row / stride) as i64, colour);
+                let (px, py) = ((col / stride * zoom) as i64, (panel_h - (row / stride + 1) * zoom) as i64);
+                canvas.fill_rect(x0 + px, top + py, zoom, zoom, colour);
             }
         }
         let to_px = |(x, y): (f64, f64)| {
@@ -266,16 +269,18 @@ mod tests {
         let pic =
             render_world_comparison(&fused, &truth, &names, &[(11.5, 20.5), (11.5, 21.5)], "x").unwrap();
         let top = (MARGIN + TITLE) as i64;
-        let (left, right) = (MARGIN as i64, (MARGIN + 3 + MARGIN) as i64);
+        // A small raster is zoomed to 4 pixels per cell: panels of 12 x 8 pixels.
+        let (left, right) = (MARGIN as i64, (MARGIN + 12 + MARGIN) as i64);
         // Fused panel: the south-west cell is bottom-left; unobserved stays background.
-        assert_eq!(pic.get(left, top + 1), Some(class_colour(1)));
-        assert_eq!(pic.get(left + 2, top + 1), Some(palette::BACKGROUND));
-        assert_eq!(pic.get(left, top), Some(palette::PANEL));
-        assert_eq!(pic.get(left + 1, top), Some(palette::FOREGROUND));
+        assert_eq!(pic.get(left + 1, top + 5), Some(class_colour(1)));
+        assert_eq!(pic.get(left + 9, top + 5), Some(palette::BACKGROUND));
+        assert_eq!(pic.get(left + 1, top + 1), Some(palette::PANEL));
+        assert_eq!(pic.get(left + 9, top + 1), Some(palette::PANEL));
+        assert_eq!(pic.get(left + 6, top + 3), Some(palette::FOREGROUND));
         // Truth panel: row 1 col 0 is a divider (top-left); the unobserved cell hides its label.
-        assert_eq!(pic.get(right, top), Some(class_colour(1)));
-        assert_eq!(pic.get(right + 2, top + 1), Some(palette::BACKGROUND));
-        assert_eq!(pic.get(right + 2, top), Some(palette::PANEL));
+        assert_eq!(pic.get(right + 1, top + 1), Some(class_colour(1)));
+        assert_eq!(pic.get(right + 9, top + 5), Some(palette::BACKGROUND));
+        assert_eq!(pic.get(right + 9, top + 1), Some(palette::PANEL));
         assert!(render_world_comparison(&fused, &truth[1..], &names, &[], "").is_err());
     }
 }
