@@ -26,15 +26,18 @@
  *    same thread.
  *  - Memory you pass in (point buffers, paths, matrices, options) is only read during the
  *    call; the library keeps no pointer to it.
- *  - Local maps do not borrow from their engine: they may outlive it.
+ *  - Local maps do not borrow from their engine: they may outlive it. A global map keeps no
+ *    pointer to the local maps it integrated: free them whenever you like.
  *
  * THREAD SAFETY
  *  - l2m_engine_t: thread-safe. Any number of threads may call functions on one engine at once;
  *    up to options.sessions inferences run in parallel, further calls wait for a free session.
  *    Results do not depend on how many threads call. Free it only when no call is running.
  *  - l2m_local_map_t: immutable; may be read from several threads at once.
- *  - l2m_global_map_t: may be moved between threads but must not be used by two threads at
- *    once (integrate, save and load modify it); serialize access yourself.
+ *  - l2m_global_map_t: one thread at a time. It may be moved between threads (created on one,
+ *    used and freed on another) but must not be used by two threads at once, queries included
+ *    (integrate and save modify it); serialize access yourself. Different global maps may be
+ *    used by different threads at once.
  *  - The last-error message is per thread.
  *
  * ONNX RUNTIME
@@ -66,6 +69,11 @@
  * Patch version of this header.
  */
 #define L2M_VERSION_PATCH 0
+
+/**
+ * The label a global map reports for a cell no local map has covered.
+ */
+#define L2M_UNOBSERVED_LABEL 255
 
 /**
  * The result of every fallible `l2m_` function. `L2M_OK` (0) is success; any other value is
@@ -152,6 +160,21 @@ typedef uint32_t l2m_status_t;
  * on one engine at once (up to `sessions` inferences run in parallel, others wait).
  */
 typedef struct l2m_engine_t l2m_engine_t;
+
+/**
+ * A tiled world-frame semantic map fused from local maps (per-cell, per-class log-odds in
+ * square tiles), created by [`l2m_global_map_create`] or [`l2m_global_map_load`] and freed by
+ * [`l2m_global_map_free`].
+ *
+ * Ownership: the map owns its tiles and class names (the strings from
+ * [`l2m_global_map_class_name`] stay valid until it is freed); it keeps no pointer to the local
+ * maps it integrated, which may be freed right after [`l2m_global_map_integrate`] returns.
+ *
+ * Thread safety: not thread-safe. One thread at a time may call `l2m_global_map_*` functions
+ * on one map (queries included); the map may move between threads. Serialize access yourself.
+ * Different maps may be used by different threads at once.
+ */
+typedef struct l2m_global_map_t l2m_global_map_t;
 
 /**
  * Class probabilities and labels of one frame in the ego frame, produced by
@@ -371,6 +394,83 @@ typedef struct l2m_sweep_t {
 } l2m_sweep_t;
 
 /**
+ * Options of [`l2m_global_map_create`]; start from [`l2m_global_map_options_default`].
+ */
+typedef struct l2m_global_map_options_t {
+  /**
+   * World cell edge, metres (default 0.15).
+   */
+  double resolution_m;
+  /**
+   * Tile edge, cells (default 256).
+   */
+  uint32_t tile_cells;
+  /**
+   * Lower clamp of the per-class log-odds (default -2, OctoMap's).
+   */
+  float log_odds_min;
+  /**
+   * Upper clamp of the per-class log-odds (default +3.5, OctoMap's).
+   */
+  float log_odds_max;
+  /**
+   * Non-zero: store log-odds as 32-bit floats; zero (default): 16-bit.
+   */
+  uint32_t storage_f32;
+  /**
+   * Prior probability of each class (`class_count` floats, read during the call), or NULL
+   * for a uniform prior `1 / class_count`.
+   */
+  const float *prior_probabilities;
+} l2m_global_map_options_t;
+
+/**
+ * What a global map holds (see [`l2m_global_map_info`]).
+ */
+typedef struct l2m_global_map_info_t {
+  /**
+   * Number of classes.
+   */
+  size_t classes;
+  /**
+   * World cell edge, metres.
+   */
+  double resolution_m;
+  /**
+   * Tile edge, cells.
+   */
+  size_t tile_cells;
+  /**
+   * Number of tiles.
+   */
+  size_t tiles;
+  /**
+   * Number of local maps integrated (the length of the trajectory).
+   */
+  size_t integrated;
+  /**
+   * Non-zero when the map has tiles; then the bounds below are set.
+   */
+  uint32_t has_bounds;
+  /**
+   * World rectangle covered by the tiles, metres (min inclusive, max exclusive).
+   */
+  double x_min_m;
+  /**
+   * See `x_min_m`.
+   */
+  double y_min_m;
+  /**
+   * See `x_min_m`.
+   */
+  double x_max_m;
+  /**
+   * See `x_min_m`.
+   */
+  double y_max_m;
+} l2m_global_map_info_t;
+
+/**
  * Size and placement of a local map (see [`l2m_local_map_info`]).
  */
 typedef struct l2m_local_map_info_t {
@@ -539,6 +639,163 @@ const char *l2m_last_error_message(void);
  * `"L2M_ERR_UNKNOWN"` for a value that is not an `l2m_status_t`. Never NULL, never freed.
  */
 const char *l2m_status_name(uint32_t status);
+
+/**
+ * The defaults: 0.15 m cells, 256-cell tiles, log-odds clamped to [-2, +3.5], 16-bit storage,
+ * uniform prior.
+ */
+struct l2m_global_map_options_t l2m_global_map_options_default(void);
+
+/**
+ * Creates an empty global map for `class_count` classes named by `class_names` (the local maps'
+ * class order, background first; e.g. from `l2m_engine_class_name`) with `options` (NULL for the
+ * defaults). Free it with [`l2m_global_map_free`].
+ *
+ * Errors: `L2M_ERR_NULL_POINTER` (`class_names`, one of its entries, `out_map`),
+ * `L2M_ERR_INVALID_ARGUMENT` (`class_count` not in 1 to 254, a bad resolution, tile size,
+ * clamp or prior, naming the field). `*out_map` is written on success only.
+ *
+ * # Safety
+ * `class_names` must point to `class_count` NUL-terminated strings; a non-NULL
+ * `options->prior_probabilities` to `class_count` floats; `out_map` to writable storage.
+ */
+l2m_status_t l2m_global_map_create(const char *const *class_names,
+                                   size_t class_count,
+                                   const struct l2m_global_map_options_t *options,
+                                   struct l2m_global_map_t **out_map);
+
+/**
+ * Frees a global map (unsaved changes are lost). NULL is a no-op.
+ *
+ * # Safety
+ * `map` must be NULL or a global map not yet freed, not in use by another thread.
+ */
+void l2m_global_map_free(struct l2m_global_map_t *map);
+
+/**
+ * Warps `local` (ego frame) into the world with `world_from_ego` (x, y and yaw are used) and
+ * fuses its probabilities into the map (per-cell, per-class log-odds), recording the pose.
+ *
+ * `local` is only read during the call: it may be freed afterwards. On failure the map is
+ * unchanged.
+ *
+ * Errors: `L2M_ERR_NULL_POINTER`, `L2M_ERR_INVALID_ARGUMENT` (a class count that differs
+ * from the map's, a non-finite translation, a zero or non-finite quaternion, a pose too far
+ * from the origin).
+ *
+ * # Safety
+ * `map` must be a live global map used by no other thread; `local` a live local map;
+ * `world_from_ego` must point to an `l2m_pose_t`.
+ */
+l2m_status_t l2m_global_map_integrate(struct l2m_global_map_t *map,
+                                      const struct l2m_local_map_t *local,
+                                      const struct l2m_pose_t *world_from_ego);
+
+/**
+ * Writes the map's description (classes, resolution, tiles, number of local maps integrated,
+ * bounds) to `*out_info`.
+ *
+ * Errors: `L2M_ERR_NULL_POINTER`.
+ *
+ * # Safety
+ * `map` must be a live global map; `out_info` must point to writable storage.
+ */
+l2m_status_t l2m_global_map_info(const struct l2m_global_map_t *map,
+                                 struct l2m_global_map_info_t *out_info);
+
+/**
+ * Stores in `*out_name` the name of class `class_index`, a NUL-terminated string owned by the
+ * map and valid until [`l2m_global_map_free`].
+ *
+ * Errors: `L2M_ERR_NULL_POINTER`, `L2M_ERR_INVALID_ARGUMENT` (`class_index` out of range).
+ *
+ * # Safety
+ * `map` must be a live global map; `out_name` must point to writable storage for a pointer.
+ */
+l2m_status_t l2m_global_map_class_name(const struct l2m_global_map_t *map,
+                                       size_t class_index,
+                                       const char **out_name);
+
+/**
+ * Queries the world cell holding (`x_in_world_m`, `y_in_world_m`): copies the posterior
+ * probability of each class into `probabilities` (`capacity` floats, at least the class count;
+ * they need not sum to 1), and stores the label (class of largest log-odds, or
+ * `L2M_UNOBSERVED_LABEL`) and the number of local maps that covered the cell (saturating at
+ * 65535). An unobserved cell reports exactly the prior probabilities.
+ *
+ * Errors: `L2M_ERR_NULL_POINTER`, `L2M_ERR_BUFFER_TOO_SMALL` (writing nothing),
+ * `L2M_ERR_INVALID_ARGUMENT` (a non-finite or far point). Outputs are written on success only.
+ *
+ * # Safety
+ * `map` must be a live global map used by no other thread; `probabilities` must point to
+ * `capacity` writable floats; the other out-pointers to writable storage.
+ */
+l2m_status_t l2m_global_map_cell_at(const struct l2m_global_map_t *map,
+                                    double x_in_world_m,
+                                    double y_in_world_m,
+                                    float *probabilities,
+                                    size_t capacity,
+                                    uint8_t *out_label,
+                                    uint32_t *out_observations);
+
+/**
+ * Stores the label at a world point in `*out_label`: the class of largest log-odds, or
+ * `L2M_UNOBSERVED_LABEL` where no local map has covered the cell.
+ *
+ * Errors: `L2M_ERR_NULL_POINTER`, `L2M_ERR_INVALID_ARGUMENT` (a non-finite or far point).
+ *
+ * # Safety
+ * `map` must be a live global map used by no other thread; `out_label` must be writable.
+ */
+l2m_status_t l2m_global_map_label_at(const struct l2m_global_map_t *map,
+                                     double x_in_world_m,
+                                     double y_in_world_m,
+                                     uint8_t *out_label);
+
+/**
+ * Saves the map into the directory `dir` (created if missing) as a new generation, atomically
+ * (a crash leaves the previous generation readable).
+ *
+ * Errors: `L2M_ERR_NULL_POINTER`, `L2M_ERR_INVALID_ARGUMENT` (an empty path), `L2M_ERR_IO`
+ * (naming the file), `L2M_ERR_MAP_STORE` (a tile file the map was loaded from is no longer
+ * sound).
+ *
+ * # Safety
+ * `map` must be a live global map used by no other thread; `dir` a NUL-terminated path.
+ */
+l2m_status_t l2m_global_map_save(struct l2m_global_map_t *map, const char *dir);
+
+/**
+ * Loads a map saved by [`l2m_global_map_save`] from `dir` and stores it in `*out_map`, which
+ * the caller frees with [`l2m_global_map_free`]. Every tile is checked (size, CRC-32, header).
+ * With `strict` non-zero, any bad tile fails the load (`L2M_ERR_MAP_STORE`, or `L2M_ERR_IO` for
+ * a missing tile file, naming the file);
+ * otherwise bad tiles are left out (they read as unobserved) and their number is stored in
+ * `*out_bad_tiles` (0 for a sound directory, always 0 with `strict`).
+ *
+ * Errors: `L2M_ERR_NULL_POINTER`, `L2M_ERR_INVALID_ARGUMENT` (an empty path), `L2M_ERR_IO` (no
+ * readable manifest, naming it; with `strict`, a missing tile file), `L2M_ERR_MAP_STORE` (a bad
+ * manifest or, with `strict`, a bad tile, naming the file). Outputs are written on success only.
+ *
+ * # Safety
+ * `dir` must be a NUL-terminated path; the out-pointers must point to writable storage.
+ */
+l2m_status_t l2m_global_map_load(const char *dir,
+                                 uint32_t strict,
+                                 struct l2m_global_map_t **out_map,
+                                 size_t *out_bad_tiles);
+
+/**
+ * Writes the whole map as a PNG picture to `path`: labels coloured per class (black where
+ * unobserved), north up, the trajectory in white, a legend strip.
+ *
+ * Errors: `L2M_ERR_NULL_POINTER`, `L2M_ERR_INVALID_ARGUMENT` (an empty map, an empty path),
+ * `L2M_ERR_IO` (naming the file).
+ *
+ * # Safety
+ * `map` must be a live global map used by no other thread; `path` a NUL-terminated path.
+ */
+l2m_status_t l2m_global_map_write_png(const struct l2m_global_map_t *map, const char *path);
 
 /**
  * Writes the map's grid and class count to `*out_info`.

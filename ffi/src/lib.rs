@@ -23,6 +23,7 @@
 mod args;
 pub mod engine;
 pub mod error;
+pub mod global_map;
 pub mod local_map;
 mod panic;
 pub mod points;
@@ -32,6 +33,7 @@ use std::ffi::c_char;
 
 pub use engine::*;
 pub use error::{l2m_last_error_message, l2m_status_name, l2m_status_t};
+pub use global_map::*;
 pub use local_map::*;
 pub use points::*;
 pub use pose::*;

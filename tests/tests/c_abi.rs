@@ -1,13 +1,14 @@
 //! The C ABI exercised by real C and C++ programs (tests/c, tests/cpp), compiled by the system
 //! compilers with `-Wall -Wextra -Werror -pedantic`, linked against the shared and the static
 //! library, run on the real nuScenes sample with a model from the real exporter, and compared
-//! with the Rust SDK on the same input.
+//! with the Rust SDK on the same input (local maps, and global maps fused from them).
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 use std::sync::OnceLock;
 
 use lidar2map::engine::Engine;
+use lidar2map::global_map::{GlobalMap, GlobalMapConfig, LoadOptions, UNOBSERVED_LABEL};
 use lidar2map::points::Point;
 use lidar2map::pose::Pose;
 use lidar2map::sweeps::{accumulate_sweeps, Sweep};
@@ -212,6 +213,7 @@ fn compile_programs(f: &Fixture) {
         ("infer", "tests/c/infer.c", "cc", "-std=c11"),
         ("misuse", "tests/c/misuse.c", "cc", "-std=c11"),
         ("threads", "tests/c/threads.c", "cc", "-std=c11"),
+        ("global_map", "tests/c/global_map.c", "cc", "-std=c11"),
         ("infer_cpp", "tests/cpp/infer.cpp", "c++", "-std=c++17"),
     ];
     for (name, source, compiler, std) in programs {
@@ -221,7 +223,7 @@ fn compile_programs(f: &Fixture) {
             .args(WARNINGS)
             .arg(&source)
             .args(&shared_flags)
-            .arg("-lpthread")
+            .args(["-lpthread", "-lm"])
             .arg("-o")
             .arg(f.exe(&format!("{name}_shared"))));
         run(Command::new(compiler)
@@ -284,15 +286,181 @@ fn c_and_cpp_programs_produce_the_rust_sdks_labels() {
 fn misuse_from_c_gives_a_status_and_a_message_each() {
     let f = fixture();
     for variant in ["shared", "static"] {
+        let workdir = tempfile::tempdir().unwrap();
         let out = run(Command::new(f.exe(&format!("misuse_{variant}")))
             .arg(&f.model)
             .arg(&f.ort)
             .arg(&f.points)
             .arg(&f.not_onnx)
-            .arg(&f.missing));
+            .arg(&f.missing)
+            .arg(workdir.path()));
         let text = String::from_utf8_lossy(&out.stdout);
         assert!(text.contains("0 failure(s)") && !text.contains("FAIL"), "{text}");
-        assert!(text.lines().filter(|l| l.starts_with("ok ")).count() >= 50, "{text}");
+        assert!(text.lines().filter(|l| l.starts_with("ok ")).count() >= 130, "{text}");
+        // Every global-map function was called wrong, and each said so by name.
+        for function in [
+            "l2m_global_map_create",
+            "l2m_global_map_integrate",
+            "l2m_global_map_info",
+            "l2m_global_map_class_name",
+            "l2m_global_map_cell_at",
+            "l2m_global_map_label_at",
+            "l2m_global_map_save",
+            "l2m_global_map_load",
+            "l2m_global_map_write_png",
+        ] {
+            assert!(
+                text.lines().any(|l| l.starts_with("ok ") && l.contains(&format!("{function}: argument `"))),
+                "{function}: no NULL-pointer check in:\n{text}"
+            );
+        }
+        // The corrupted tile was named in the strict load's message.
+        let tile = text.lines().find_map(|l| l.trim().strip_prefix("corrupted ")).expect("a corrupted tile");
+        assert!(
+            text.lines().any(|l| l.contains("-> L2M_ERR_MAP_STORE") && l.contains(tile)),
+            "no L2M_ERR_MAP_STORE naming {tile}:\n{text}"
+        );
+    }
+}
+
+/// One query of tests/c/global_map.c: a world point and what the C library said about it.
+#[derive(Debug)]
+struct Query {
+    x_m: f64,
+    y_m: f64,
+    label: u8,
+    observations: u16,
+    probabilities: Vec<f32>,
+}
+
+/// What tests/c/global_map.c printed: its resolution and poses, its queries, its label checks
+/// per class.
+#[derive(Debug)]
+struct GlobalMapRun {
+    resolution_m: f64,
+    poses: Vec<Pose>,
+    queries: Vec<Query>,
+    label_checks_per_class: Vec<usize>,
+}
+
+fn parse_global_map_run(text: &str) -> GlobalMapRun {
+    let numbers = |rest: &str| -> Vec<f64> { rest.split_whitespace().map(|v| v.parse().unwrap()).collect() };
+    let mut run = GlobalMapRun {
+        resolution_m: f64::NAN,
+        poses: Vec::new(),
+        queries: Vec::new(),
+        label_checks_per_class: Vec::new(),
+    };
+    for line in text.lines() {
+        if let Some(rest) = line.strip_prefix("global map resolution ") {
+            run.resolution_m = rest.split_whitespace().next().unwrap().parse().unwrap();
+        } else if let Some(rest) = line.strip_prefix("pose ") {
+            let v = numbers(&rest[2..]);
+            run.poses.push(
+                Pose::from_translation_quaternion([v[0], v[1], v[2]], [v[3], v[4], v[5], v[6]]).unwrap(),
+            );
+        } else if let Some(rest) = line.strip_prefix("query ") {
+            let w: Vec<&str> = rest.split_whitespace().collect();
+            assert_eq!((w[2], w[4]), ("label", "obs"), "{line}");
+            run.queries.push(Query {
+                x_m: w[0].parse().unwrap(),
+                y_m: w[1].parse().unwrap(),
+                label: w[3].parse().unwrap(),
+                observations: w[5].parse().unwrap(),
+                probabilities: w[6..].iter().map(|v| v.parse().unwrap()).collect(),
+            });
+        } else if let Some((_, counts)) =
+            line.split_once("label checks: ").and_then(|(_, r)| r.split_once(": "))
+        {
+            run.label_checks_per_class = counts.split_whitespace().map(|v| v.parse().unwrap()).collect();
+        }
+    }
+    run
+}
+
+/// Rebuilds, with the Rust SDK, the global map tests/c/global_map.c built with `model` (same
+/// local map, the poses it printed) and checks every query it printed, the map directory it
+/// saved (loaded by the SDK) and its picture (the SDK's size). Returns the label checks per class.
+///
+/// `tolerance`: 0 for bit-equal probabilities. Under valgrind ONNX Runtime sees other CPU
+/// features and picks other kernels, so probabilities differ in the last digits (and f16
+/// storage rounds that up to ~1e-3); a label may then differ only between near-equal classes.
+fn check_global_map_run(model: &Path, ort: &Path, text: &str, workdir: &Path, tolerance: f32) -> Vec<usize> {
+    let run = parse_global_map_run(text);
+    assert_eq!(run.poses.len(), 2, "{text}");
+    assert!(run.queries.len() >= 30, "{} queries", run.queries.len());
+    let engine = Engine::builder(model).with_threads(2).with_runtime_library(ort).commit().unwrap();
+    let (local, _) = engine.infer_points(&sample_points_in_ego()).unwrap();
+    assert_eq!(run.resolution_m, local.resolution_m() as f64, "the local map's resolution");
+    let mut map =
+        GlobalMap::new(GlobalMapConfig::new(engine.meta().classes.clone(), run.resolution_m)).unwrap();
+    for pose in &run.poses {
+        map.integrate((&local).into(), pose).unwrap();
+    }
+    let mut by_observations = [0usize; 3];
+    for q in &run.queries {
+        let cell = map.cell_at(q.x_m, q.y_m).unwrap();
+        let label = cell.label().unwrap_or(UNOBSERVED_LABEL);
+        assert_eq!(cell.observations, q.observations, "observations at {q:?}");
+        if tolerance == 0.0 {
+            assert_eq!(label, q.label, "label at {q:?}");
+            assert_eq!(cell.probabilities, q.probabilities, "probabilities at {q:?}");
+        } else {
+            let close =
+                cell.probabilities.iter().zip(&q.probabilities).all(|(a, b)| (a - b).abs() <= tolerance);
+            assert!(
+                close && cell.probabilities.len() == q.probabilities.len(),
+                "{:?} at {q:?}",
+                cell.probabilities
+            );
+            let p = |l: u8| cell.probabilities[l as usize];
+            assert!(
+                label == q.label || (p(label) - p(q.label)).abs() <= 2.0 * tolerance,
+                "label {label} at {q:?}"
+            );
+        }
+        by_observations[(q.observations as usize).min(2)] += 1;
+    }
+    println!(
+        "{} C queries equal to the SDK's (0, 1, 2 observations: {by_observations:?})",
+        run.queries.len()
+    );
+    assert!(by_observations.iter().all(|n| *n > 0), "{by_observations:?}");
+
+    let loaded =
+        GlobalMap::load(&workdir.join("map"), LoadOptions { strict: true, ..Default::default() }).unwrap();
+    assert!(loaded.problems.is_empty(), "{:?}", loaded.problems);
+    assert_eq!(loaded.map.tile_keys(), map.tile_keys());
+    assert_eq!(loaded.map.trajectory().len(), 2);
+    for q in &run.queries {
+        assert_eq!(loaded.map.cell_at(q.x_m, q.y_m).unwrap(), map.cell_at(q.x_m, q.y_m).unwrap(), "{q:?}");
+    }
+
+    let png = std::fs::read(workdir.join("map.png")).unwrap();
+    assert!(png.len() > 24 && png.starts_with(b"\x89PNG\r\n\x1a\n") && &png[12..16] == b"IHDR");
+    let size = |b: &[u8]| u32::from_be_bytes([b[0], b[1], b[2], b[3]]);
+    let info = map.render_png(&workdir.join("sdk.png")).unwrap();
+    assert_eq!((size(&png[16..20]), size(&png[20..24])), (info.width_px, info.height_px), "picture size");
+    run.label_checks_per_class
+}
+
+#[test]
+fn a_global_map_from_c_equals_the_rust_sdks() {
+    let f = fixture();
+    for variant in ["shared", "static"] {
+        let workdir = tempfile::tempdir().unwrap();
+        let out = run(Command::new(f.exe(&format!("global_map_{variant}")))
+            .arg(&f.model)
+            .arg(&f.ort)
+            .arg(&f.points)
+            .arg(&f.matrix)
+            .arg(workdir.path()));
+        let text = String::from_utf8_lossy(&out.stdout);
+        assert!(text.contains(" 0 failure(s)") && !text.contains("FAIL"), "{text}");
+        let per_class = check_global_map_run(&f.model, &f.ort, &text, workdir.path(), 0.0);
+        // Label checks against the local map ran, for more than one class.
+        assert!(per_class.iter().sum::<usize>() >= 8, "{per_class:?}");
+        assert!(per_class.iter().filter(|n| **n > 0).count() >= 2, "{per_class:?}");
     }
 }
 
@@ -325,8 +493,37 @@ fn tiny_config() -> StudentConfig {
     StudentConfig::new(grid, lidar2map::model_meta::map_classes(), 2, widths)
 }
 
+/// Runs `exe args` under valgrind's memcheck (ONNX Runtime's suppressions only) and checks it
+/// exits 0 with no errors, no invalid reads or writes and 0 bytes definitely lost; returns the
+/// program's stdout.
+fn run_under_valgrind(valgrind: &Path, exe: &Path, args: &[&std::ffi::OsStr]) -> String {
+    let out = Command::new(valgrind)
+        .args([
+            "--error-exitcode=1",
+            "--leak-check=full",
+            "--errors-for-leak-kinds=definite",
+            "--show-leak-kinds=definite",
+        ])
+        .arg(format!("--suppressions={}", repo_root().join("tests/c/valgrind-ort.supp").display()))
+        .arg(exe)
+        .args(args)
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout).into_owned();
+    let text = String::from_utf8_lossy(&out.stderr);
+    println!("$ valgrind {}\n{stdout}\n{text}", exe.display());
+    assert!(out.status.success(), "valgrind {} failed:\n{stdout}\n{text}", exe.display());
+    assert!(text.contains("ERROR SUMMARY: 0 errors"), "{text}");
+    assert!(text.contains("definitely lost: 0 bytes") || text.contains("no leaks are possible"), "{text}");
+    assert!(!text.contains("Invalid read") && !text.contains("Invalid write"), "{text}");
+    assert!(stdout.contains(" 0 failure(s)"), "{stdout}");
+    let summary = text.lines().filter(|l| l.contains("ERROR SUMMARY") || l.contains("definitely lost"));
+    println!("valgrind {}: {}", exe.display(), summary.collect::<Vec<_>>().join(" / "));
+    stdout
+}
+
 #[test]
-fn the_c_program_is_clean_under_valgrind() {
+fn the_c_programs_are_clean_under_valgrind() {
     let f = fixture();
     let valgrind = Path::new("/usr/bin/valgrind");
     if !valgrind.is_file() {
@@ -336,32 +533,62 @@ fn the_c_program_is_clean_under_valgrind() {
     let dir = tempfile::tempdir().unwrap();
     let tiny = export_untrained(&tiny_config(), 7, dir.path()).unwrap();
     let labels = dir.path().join("labels_valgrind.bin");
-    let out = Command::new(valgrind)
-        .args([
-            "--error-exitcode=1",
-            "--leak-check=full",
-            "--errors-for-leak-kinds=definite",
-            "--show-leak-kinds=definite",
-        ])
-        .arg(format!("--suppressions={}", repo_root().join("tests/c/valgrind-ort.supp").display()))
-        .arg(f.exe("infer_shared"))
-        .arg(&tiny.fp32)
-        .arg(&f.ort)
-        .arg(&f.points)
-        .arg(&f.matrix)
-        .arg(&labels)
-        .output()
-        .unwrap();
-    let text = String::from_utf8_lossy(&out.stderr);
-    println!("{}\n{text}", String::from_utf8_lossy(&out.stdout));
-    assert!(out.status.success(), "valgrind failed:\n{text}");
-    assert!(text.contains("ERROR SUMMARY: 0 errors"), "{text}");
-    assert!(text.contains("definitely lost: 0 bytes") || text.contains("no leaks are possible"), "{text}");
-    assert!(!text.contains("Invalid read") && !text.contains("Invalid write"), "{text}");
-    // The run under valgrind computed what the Rust SDK computes with the same model.
+    let (global_dir, misuse_dir) = (dir.path().join("global"), dir.path().join("misuse"));
+    std::fs::create_dir_all(&global_dir).unwrap();
+    std::fs::create_dir_all(&misuse_dir).unwrap();
+    // The three programs at once: inference; the global map (create, integrate, query, save,
+    // load, draw); every misuse, the global map's failed loads included.
+    let global_text = std::thread::scope(|s| {
+        let infer = s.spawn(|| {
+            run_under_valgrind(
+                valgrind,
+                &f.exe("infer_shared"),
+                &[
+                    tiny.fp32.as_os_str(),
+                    f.ort.as_os_str(),
+                    f.points.as_os_str(),
+                    f.matrix.as_os_str(),
+                    labels.as_os_str(),
+                ],
+            )
+        });
+        let global = s.spawn(|| {
+            run_under_valgrind(
+                valgrind,
+                &f.exe("global_map_shared"),
+                &[
+                    tiny.fp32.as_os_str(),
+                    f.ort.as_os_str(),
+                    f.points.as_os_str(),
+                    f.matrix.as_os_str(),
+                    global_dir.as_os_str(),
+                ],
+            )
+        });
+        let misuse = s.spawn(|| {
+            run_under_valgrind(
+                valgrind,
+                &f.exe("misuse_shared"),
+                &[
+                    tiny.fp32.as_os_str(),
+                    f.ort.as_os_str(),
+                    f.points.as_os_str(),
+                    f.not_onnx.as_os_str(),
+                    f.missing.as_os_str(),
+                    misuse_dir.as_os_str(),
+                ],
+            )
+        });
+        infer.join().unwrap();
+        misuse.join().unwrap();
+        global.join().unwrap()
+    });
+    // The runs under valgrind computed what the Rust SDK computes with the same model.
     let engine = Engine::builder(&tiny.fp32).with_threads(2).with_runtime_library(&f.ort).commit().unwrap();
     let (map, _) = engine.infer_points(&sample_points_in_ego()).unwrap();
     assert_eq!(std::fs::read(&labels).unwrap(), map.labels());
+    let per_class = check_global_map_run(&tiny.fp32, &f.ort, &global_text, &global_dir, 2e-3);
+    assert!(per_class.iter().sum::<usize>() >= 1, "{per_class:?}");
 }
 
 #[test]

@@ -260,7 +260,6 @@ pub fn prepare_frame(
         raster: RasterOptions::for_resolution(grid.resolution_m),
         map_grid: (!vehicles).then_some(grid),
         vehicle_grid: vehicles.then_some(grid),
-        ..SampleOptions::default()
     };
     let sample = TrainingSample::load(frame, map, &opts)?;
     let sweeps: Vec<Sweep<'_>> = sample
