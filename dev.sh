@@ -17,6 +17,8 @@ case "$cmd" in
   test)
     scripts/provision-ort.sh
     cargo fmt --all -- --check
+    cargo clippy --release --locked --workspace --all-targets -- -D warnings
+    RUSTDOCFLAGS="-D warnings" cargo doc --release --locked --workspace --no-deps
     cargo build --release --locked --workspace --all-targets
     cargo test --release --locked --workspace "$@"
     ;;

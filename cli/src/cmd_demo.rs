@@ -172,12 +172,13 @@ fn stage_train(args: &DemoArgs, out: &Path, data: &Stamp, rows: &mut Vec<Row>) -
     let t = Instant::now();
     // An interrupted run of the same inputs is resumed; anything else starts over.
     let inputs_file = dir.join("stage.inputs.json");
-    let resume = std::fs::read_to_string(&inputs_file).is_ok_and(|s| s == inputs.to_string())
+    let inputs_text = inputs.to_string();
+    let resume = std::fs::read_to_string(&inputs_file).is_ok_and(|s| s == inputs_text)
         && dir.join("checkpoints").is_dir();
     if !resume {
         remove_dir(&dir)?;
         std::fs::create_dir_all(&dir).map_err(|e| Error::io(&dir, e))?;
-        write_atomic(&inputs_file, inputs.to_string().as_bytes())?;
+        write_atomic(&inputs_file, inputs_text.as_bytes())?;
     }
     println!(
         "[2/4] train: cpu_demo student + 1-camera teacher, feature and logit distillation, {} steps{}",

@@ -51,7 +51,8 @@ impl Stage {
         let text = std::fs::read_to_string(&self.stamp_path).ok()?;
         let stamp: Stamp = serde_json::from_str(&text).ok()?;
         let all_there = stamp.outputs.iter().all(|o| self.root().join(o).exists());
-        (stamp.stage == self.name && stamp.inputs == inputs.to_string() && all_there).then_some(stamp)
+        let same_inputs = stamp.inputs.as_str() == inputs.to_string().as_str();
+        (stamp.stage == self.name && same_inputs && all_there).then_some(stamp)
     }
 
     /// Removes the stamp (before the stage runs, so an interrupted run is never taken for a

@@ -2,7 +2,7 @@
 //! the C++17 wrapper `include/lidar2map.hpp`.
 //!
 //! Every exported function is a thin `extern "C"` shell: it checks its pointers, converts the
-//! arguments, calls one SDK function inside [`panic::guard`] (which catches panics) and turns
+//! arguments, calls one SDK function inside `panic::guard` (which catches panics) and turns
 //! the `Result` into an [`l2m_status_t`], storing the message for
 //! [`l2m_last_error_message`]. Outputs are written only on success.
 //!

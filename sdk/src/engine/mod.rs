@@ -262,7 +262,7 @@ impl Engine {
     ///
     /// # Shapes
     /// - `point_features`: `[N, 15]` row-major, columns as in
-    ///   [`POINT_FEATURES`](crate::model_meta::POINT_FEATURES);
+    ///   [`crate::model_meta::POINT_FEATURES`];
     /// - `point_cell_index`: `[N]`, flat cell index `row * cols + col` of the model's grid;
     /// - returns `[classes, rows, cols]`.
     ///

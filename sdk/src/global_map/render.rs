@@ -44,8 +44,8 @@ impl RenderInfo {
 }
 
 impl GlobalMap {
-    /// Draws the whole map (see the [module docs](self)). Tiles not in memory are read from
-    /// disk one at a time.
+    /// Draws the whole map (north up, labels, ego trajectory, legend; see `global_map::render`).
+    /// Tiles not in memory are read from disk one at a time.
     pub fn render(&self) -> Result<(Canvas, RenderInfo)> {
         let Some(bounds) = self.bounds() else {
             return Err(Error::InvalidArgument("render: the map has no tiles".into()));

@@ -1,5 +1,5 @@
 //! PNG pictures: a small RGB [`Canvas`] with a built-in 5 x 7 [`font`], a class [`palette`],
-//! [`legend`]s, and the local-map pictures ([`render_local_map`], [`write_labels_png`]).
+//! [`legend()`]s, and the local-map pictures ([`render_local_map`], [`write_labels_png`]).
 //!
 //! Canvas, font, palette and legend know nothing about maps, so any picture (local or global
 //! maps, evaluation plots) can use them.

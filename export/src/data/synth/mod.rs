@@ -6,7 +6,7 @@
 //! [`scenery`], [`actors`]) and an HD map ([`map_expansion`], [`map_png`]). An ego vehicle and
 //! traffic drive lane routes ([`route`], [`traffic`], [`ego`]); a nuScenes-like LIDAR_TOP
 //! ([`lidar`]) and up to six cameras ([`camera`]) are simulated by ray casting ([`raycast`]);
-//! [`generate`] writes the result, with box annotations ([`annotations`]), as a nuScenes
+//! [`generate()`] writes the result, with box annotations ([`annotations`]), as a nuScenes
 //! dataset ([`writer`]) that the official devkit loads unchanged. The same seed gives the same
 //! bytes: planning draws from seeded streams ([`rng`]) and per-ray noise comes from a
 //! counter-based hash, independent of threading. [`snapshot`] is one instant of a town for

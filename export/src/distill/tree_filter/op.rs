@@ -2,7 +2,7 @@
 //!
 //! The extension trait [`TreeFilterBackend`] is implemented for the `Flex` CPU backend and for
 //! `Autodiff` over any backend that implements it. Both run the CPU kernels of
-//! [`filter`](super::filter); the autodiff implementation records a backward step that
+//! [`super::filter`]; the autodiff implementation records a backward step that
 //! returns gradients for the features and for the edge distances.
 
 use std::sync::Arc;
