@@ -286,7 +286,7 @@ fn stage_evaluate(
             progress: true,
             storage: Some(Storage::F16),
             clamp: None,
-            max_range_m: None,
+            max_range_m: Some(DEFAULT_MAX_RANGE_M),
         };
         let r32 = run_scene(&fp32, &dataset, scene, &plain)?;
         pooled[0].merge(&r32.single_frame_counts)?;

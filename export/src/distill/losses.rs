@@ -349,6 +349,18 @@ pub struct DistillLoss {
     detach_teacher: bool,
 }
 
+impl DistillLoss {
+    /// The same loss with both distillation weights multiplied by `scale` (a warm-up; a zero
+    /// weight skips the term's computation).
+    pub fn with_distillation_scale(&self, scale: f64) -> DistillLoss {
+        DistillLoss {
+            feature_kd_weight: self.feature_kd_weight * scale,
+            logit_kd_weight: self.logit_kd_weight * scale,
+            ..self.clone()
+        }
+    }
+}
+
 impl DistillLossConfig {
     /// Builds the loss.
     pub fn init(&self) -> DistillLoss {

@@ -129,6 +129,12 @@ pub struct TrainConfig {
     /// LiDAR sweep accumulation (reference: 3 sweeps, 2.2 m, 81,920 points).
     #[config(default = "SweepSpec::REFERENCE")]
     pub sweeps: SweepSpec,
+    /// The distillation weights rise linearly from 0 to their values over this fraction of the
+    /// budget (0: full weight from the first step, as in the paper). With a short budget the
+    /// teacher is as untrained as the student at first, and distilling from it drags the student
+    /// towards its background-heavy guesses; see [`TrainConfig::cpu_demo`].
+    #[config(default = 0.0)]
+    pub distillation_warmup_fraction: f64,
     /// Fraction of scenes held out for validation when the dataset has no `splits.json`.
     #[config(default = 0.2)]
     pub val_fraction: f64,
@@ -143,6 +149,16 @@ pub const CAMERA_ORDER: [&str; 6] =
     ["CAM_FRONT", "CAM_BACK", "CAM_FRONT_LEFT", "CAM_FRONT_RIGHT", "CAM_BACK_LEFT", "CAM_BACK_RIGHT"];
 
 impl TrainConfig {
+    /// The factor on the distillation weights at step `step` (0-based) of `total_steps`.
+    pub fn distillation_scale_at(&self, step: usize, total_steps: usize) -> f64 {
+        let ramp = self.distillation_warmup_fraction * total_steps as f64;
+        if ramp <= 0.0 {
+            1.0
+        } else {
+            (step as f64 / ramp).clamp(0.0, 1.0)
+        }
+    }
+
     /// A configuration around `student` with a teacher of `num_cameras` cameras whose camera
     /// branch is `camera` (its BEV channels are set to the student's BEV-FPD input width).
     pub fn around(student: StudentConfig, camera: CameraLssConfig, num_cameras: usize) -> Self {
@@ -184,26 +200,32 @@ impl TrainConfig {
     /// The demo on 2 CPU cores: the edge student ([`StudentConfig::edge`]: 60 m x 30 m at 0.5 m,
     /// 60 x 120 cells, 3-layer BEV-FPD, 0.41 GMAC per frame) with a one-camera teacher (see
     /// [`TrainConfig::cpu_small`] for the camera), batch 2, learning rate 2e-3 (the paper's
-    /// PointPillars rate), 600 steps, validation every 100.
+    /// PointPillars rate) decayed at 80 % of 300 steps, validation every 50.
     ///
-    /// The feature distillation's L1 sum (the reference's: summed over channels and cells,
-    /// divided by the batch) is thousands of times the segmentation loss at this size, so its
-    /// weight is 1e-4 (instead of 0.4) to keep it comparable, and the teacher's affinity maps
-    /// are detached (the feature term teaches the student only).
+    /// Distillation, measured on the synthetic data at 150 steps (validation mIoU): the student
+    /// alone 36.8 %, with the teacher trained beside it (PGF²M only) 38.7 %, with logit
+    /// distillation at full weight from the start 23.6 %, with both terms 12.4 %: an untrained
+    /// teacher's logits pull the student towards background. So the distillation weights ramp up
+    /// over the first half of the budget ([`TrainConfig::distillation_warmup_fraction`]). The
+    /// feature term's L1 sum (the reference's: over channels and cells, divided by the batch) is
+    /// thousands of times the segmentation loss at this size, so its weight is 1e-5 (instead of
+    /// 0.4), and the teacher's affinity maps are detached (the term teaches the student only).
     pub fn cpu_demo() -> Self {
         let mut config =
-            Self::around(StudentConfig::edge(), Self::cpu_camera(), 1).with_steps(600).with_val_every(100);
+            Self::around(StudentConfig::edge(), Self::cpu_camera(), 1).with_steps(300).with_val_every(50);
         config.optim.learning_rate = 2e-3;
+        config.optim.decay_at_fraction = 0.8;
         config.teacher.attention_reduction = 4;
-        config.loss.feature_kd_weight = 1e-4;
+        config.loss.feature_kd_weight = 1e-5;
         config.loss.feature_kd.detach_teacher = true;
+        config.distillation_warmup_fraction = 0.5;
         config
     }
 
     /// The full-width CPU comparison of the demo: the `cpu_small` student's grid (100 x 200
     /// cells at 0.3 m, 3-layer FPD) at half its widths (about 3.4 GMAC per frame), the same
     /// one-camera teacher, optimiser and budget as [`TrainConfig::cpu_demo`] (so the two
-    /// students compare under equal budgets). The feature-distillation weight is 4e-5 (the L1
+    /// students compare under equal budgets). The feature-distillation weight is 4e-6 (the L1
     /// sum grows with the cells).
     pub fn cpu_small() -> Self {
         let mut student = StudentConfig::cpu_small();
@@ -220,8 +242,9 @@ impl TrainConfig {
             .with_steps(demo.steps)
             .with_val_every(demo.val_every);
         config.optim = demo.optim;
+        config.distillation_warmup_fraction = demo.distillation_warmup_fraction;
         config.teacher.attention_reduction = 8;
-        config.loss.feature_kd_weight = 4e-5;
+        config.loss.feature_kd_weight = 4e-6;
         config.loss.feature_kd.detach_teacher = true;
         config
     }
@@ -316,6 +339,13 @@ impl TrainConfig {
                 self.teacher.camera.bev_channels.to_string(),
             );
         }
+        if !(0.0..=1.0).contains(&self.distillation_warmup_fraction) {
+            return bad(
+                "distillation_warmup_fraction",
+                "a fraction in [0, 1]",
+                self.distillation_warmup_fraction.to_string(),
+            );
+        }
         if self.teacher.num_cameras > CAMERA_ORDER.len() {
             return bad("teacher.num_cameras", "0..=6", self.teacher.num_cameras.to_string());
         }
@@ -399,6 +429,12 @@ mod tests {
         c.teacher.camera.bev_channels = 7;
         let e = c.validate().unwrap_err().to_string();
         assert!(e.contains("bev_channels") && e.contains("found 7"), "{e}");
+        c.distillation_warmup_fraction = 0.5;
+        assert_eq!(c.distillation_scale_at(0, 100), 0.0);
+        assert_eq!(c.distillation_scale_at(25, 100), 0.5);
+        assert_eq!(c.distillation_scale_at(80, 100), 1.0);
+        c.distillation_warmup_fraction = 0.0;
+        assert_eq!(c.distillation_scale_at(0, 100), 1.0);
         let o = OptimConfig::new();
         assert_eq!(o.learning_rate_at(0, 30), 1e-3);
         assert!((o.learning_rate_at(20, 30) - 1e-4).abs() < 1e-12);

@@ -249,7 +249,9 @@ pub fn train(config: &TrainConfig, data: &PreparedSet, options: &RunOptions) -> 
         let picks = batch_indices(config.seed, state.step, config.batch_size, data.train.len());
         let samples: Vec<&PreparedSample> = picks.iter().filter_map(|&i| data.train.get(i)).collect();
         let batch = Batch::new(&samples, &data.layout, &device)?;
-        let (next, losses) = train_step(model, &mut optim, &batch, &loss, lr)?;
+        let scale = config.distillation_scale_at(state.step, state.total_steps);
+        let step_loss = if scale < 1.0 { loss.with_distillation_scale(scale) } else { loss.clone() };
+        let (next, losses) = train_step(model, &mut optim, &batch, &step_loss, lr)?;
         model = next;
         state.step += 1;
         writeln!(csv, "{}", csv_row(state.step, lr, &losses)).map_err(|e| Error::io(&csv_path, e))?;
