@@ -163,7 +163,12 @@ pub fn run(args: &BenchArgs) -> Result<()> {
         infer: median(samples.iter().map(|s| s[1] + s[2] + s[3]).collect()),
         bare_run: column(5),
     };
-    let config: Option<StudentConfig> = serde_json::from_str(&meta.train_config).ok();
+    // `train_config` is a student configuration (untrained exports) or a whole training
+    // configuration whose `student` field is one (`export --run`).
+    let config: Option<StudentConfig> = serde_json::from_str(&meta.train_config).ok().or_else(|| {
+        let value: serde_json::Value = serde_json::from_str(&meta.train_config).ok()?;
+        serde_json::from_value(value.get("student")?.clone()).ok()
+    });
     let gflops = config.as_ref().map(|c| student_cost(c, points_fed).gflops());
     let report = Report {
         model: &args.model,
