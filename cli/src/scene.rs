@@ -20,9 +20,10 @@ use lidar2map::render::{
 };
 use lidar2map::sweeps::{accumulate_sweeps, Sweep};
 use lidar2map::{Error, GridSpec, Result};
+use lidar2map_export::data::geometry::Rect;
 use lidar2map_export::data::nuscenes::NuScenesDataset;
-use lidar2map_export::data::rasterize::{rasterize_ego_patch, MapGeometry, RasterOptions};
-use lidar2map_export::data::sample::{SampleOptions, TrainingSample};
+use lidar2map_export::data::rasterize::{rasterize_world_rect, MapGeometry, RasterOptions};
+use lidar2map_export::data::sample::{LidarSweep, SampleOptions, TrainingSample};
 use serde::Serialize;
 
 /// What to write besides the fused map.
@@ -128,7 +129,7 @@ fn drive_rect(grid: &GridSpec, poses: &[BevPose], resolution_m: f64) -> Result<(
 }
 
 /// The map ground truth on exactly the cells of `rect` (`rows` x `cols` of `resolution_m`,
-/// row 0 = southern edge): a yaw-0 grid centred on the rectangle.
+/// row 0 = southern edge), from the rasteriser's world-rectangle placement.
 fn truth_of_rect(
     map: &MapGeometry,
     rect: &WorldRect,
@@ -136,22 +137,9 @@ fn truth_of_rect(
     cols: usize,
     resolution_m: f32,
 ) -> Result<Vec<u8>> {
-    let (half_w, half_h) = (cols as f32 * resolution_m / 2.0, rows as f32 * resolution_m / 2.0);
-    let grid = GridSpec {
-        x_min_m: -half_w,
-        x_max_m: half_w,
-        y_min_m: -half_h,
-        y_max_m: half_h,
-        z_min_m: -10.0,
-        z_max_m: 10.0,
-        resolution_m,
-    };
-    let centre = BevPose {
-        x_m: 0.5 * (rect.x_min_m + rect.x_max_m),
-        y_m: 0.5 * (rect.y_min_m + rect.y_max_m),
-        yaw_rad: 0.0,
-    };
-    let labels = rasterize_ego_patch(map, &centre, &grid, &RasterOptions::for_resolution(resolution_m))?;
+    let rect = Rect { x_min: rect.x_min_m, y_min: rect.y_min_m, x_max: rect.x_max_m, y_max: rect.y_max_m };
+    let (labels, grid, _) =
+        rasterize_world_rect(map, &rect, resolution_m, &RasterOptions::for_resolution(resolution_m))?;
     if grid.rows() != rows || grid.cols() != cols {
         return Err(Error::Internal(format!(
             "ground-truth grid {} x {} for a {rows} x {cols} raster",
@@ -207,16 +195,7 @@ pub fn run_scene(
             .as_ref()
             .map(|m| m.labels.clone())
             .ok_or_else(|| Error::Internal("map ground truth not rasterised".into()))?;
-        let sweeps: Vec<Sweep<'_>> = sample
-            .sweeps
-            .iter()
-            .map(|s| Sweep {
-                points_in_sensor: &s.points_in_sensor.points,
-                ego_from_sensor: s.ego_from_sensor,
-                world_from_ego: s.world_from_ego,
-                timestamp_s: s.timestamp_s,
-            })
-            .collect();
+        let sweeps: Vec<Sweep<'_>> = sample.sweeps.iter().map(LidarSweep::as_sweep).collect();
         let accumulated = accumulate_sweeps(&sweeps, &meta.sweeps)?;
         let (local, timings) = engine.infer_points(&accumulated.points_in_ego)?;
         engine_time += timings.total();

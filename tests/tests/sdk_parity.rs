@@ -11,7 +11,7 @@ use lidar2map::points::Point;
 use lidar2map::sweeps::{accumulate_sweeps, Sweep};
 use lidar2map_export::burn::prelude::Device;
 use lidar2map_export::data::nuscenes::NuScenesDataset;
-use lidar2map_export::data::sample::{SampleOptions, TrainingSample};
+use lidar2map_export::data::sample::{LidarSweep, SampleOptions, TrainingSample};
 use lidar2map_export::data::synth::{generate, GenerateConfig};
 use lidar2map_export::model::StudentConfig;
 use lidar2map_export::onnx::verify::{self, NpyArray, NpyData};
@@ -37,16 +37,7 @@ fn synthetic_points_in_ego(dir: &std::path::Path) -> Vec<Point> {
     let frame = dataset.scene_frames(&scene).unwrap().pop().unwrap();
     let options = SampleOptions { load_points: true, map_grid: None, ..SampleOptions::default() };
     let sample = TrainingSample::load(&frame, None, &options).unwrap();
-    let sweeps: Vec<Sweep<'_>> = sample
-        .sweeps
-        .iter()
-        .map(|s| Sweep {
-            points_in_sensor: &s.points_in_sensor.points,
-            ego_from_sensor: s.ego_from_sensor,
-            world_from_ego: s.world_from_ego,
-            timestamp_s: s.timestamp_s,
-        })
-        .collect();
+    let sweeps: Vec<Sweep<'_>> = sample.sweeps.iter().map(LidarSweep::as_sweep).collect();
     accumulate_sweeps(&sweeps, &lidar2map::model_meta::SweepSpec::REFERENCE).unwrap().points_in_ego
 }
 

@@ -25,7 +25,6 @@ use arrow_array::types::{
 };
 use arrow_array::{Array, ArrayRef, RecordBatch};
 use arrow_schema::DataType;
-use lidar2map::points::{Point, PointCloud};
 use lidar2map::pose::Pose;
 use lidar2map::{Error, Result};
 use serde::Deserialize;
@@ -523,26 +522,4 @@ pub fn read_av2_map(path: &Path) -> Result<MapGeometry> {
         geometry.boundary_areas.push(Polygon { exterior, holes: Vec::new() });
     }
     Ok(geometry)
-}
-
-/// Reads an AV2 LiDAR feather (columns x, y, z, intensity, laser_number; points in the ego
-/// frame).
-///
-/// TEMPORARY: stands in for the SDK's `lidar2map::points::read_av2_feather`, being written in
-/// another branch; replace every call with it once main has it, then delete this function.
-pub(crate) fn read_av2_lidar_until_sdk_merge(path: &Path) -> Result<PointCloud> {
-    let f = Feather::read(path)?;
-    let [x, y, z, i] = ["x", "y", "z", "intensity"].map(|c| f.f64s(c));
-    let (x, y, z, i) = (x?, y?, z?, i?);
-    let ring = f.f64s("laser_number").map(|r| r.into_iter().map(|v| v as u16).collect()).unwrap_or_default();
-    let points = (0..x.len())
-        .map(|k| Point {
-            x_m: x[k] as f32,
-            y_m: y[k] as f32,
-            z_m: z[k] as f32,
-            intensity: i[k] as f32,
-            time_lag_s: 0.0,
-        })
-        .collect();
-    Ok(PointCloud { points, ring })
 }

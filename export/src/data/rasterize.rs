@@ -391,7 +391,17 @@ pub fn world_rect_grid(rect: &Rect, resolution_m: f32) -> Result<(GridSpec, BevP
             "world rectangle {rect:?} at {resolution_m} m must be non-empty with a positive resolution"
         )));
     }
-    let (cols, rows) = ((w / res).ceil(), (h / res).ceil());
+    // Whole cells covering the rectangle; a side that is a whole number of cells up to
+    // rounding (e.g. a rectangle snapped to the cell grid) is not widened by one.
+    let cells = |len: f64| {
+        let n = len / res;
+        if (n - n.round()).abs() < 1e-6 {
+            n.round()
+        } else {
+            n.ceil()
+        }
+    };
+    let (cols, rows) = (cells(w), cells(h));
     if cols * rows > 400e6 {
         return Err(Error::InvalidArgument(format!(
             "world rectangle {rect:?} at {resolution_m} m is too large"

@@ -125,18 +125,29 @@ pub struct LidarSweep {
 impl SweepRecord {
     /// Reads the sweep's points.
     pub fn load(&self) -> Result<LidarSweep> {
-        let points_in_sensor = match self.format {
-            SweepFormat::NuScenesBin => {
-                super::nuscenes::loader::read_nuscenes_bin_until_sdk_merge(&self.path)?
-            }
-            SweepFormat::Av2Feather => super::av2::read_av2_lidar_until_sdk_merge(&self.path)?,
+        let format = match self.format {
+            SweepFormat::NuScenesBin => lidar2map::PointFormat::NuScenesBin,
+            SweepFormat::Av2Feather => lidar2map::PointFormat::Av2Feather,
         };
+        let points_in_sensor = lidar2map::read_points(&self.path, format)?;
         Ok(LidarSweep {
             points_in_sensor,
             ego_from_sensor: self.ego_from_sensor,
             world_from_ego: self.world_from_ego,
             timestamp_s: self.timestamp_s,
         })
+    }
+}
+
+impl LidarSweep {
+    /// The sweep as the SDK's multi-sweep accumulation takes it (borrowing the points).
+    pub fn as_sweep(&self) -> lidar2map::sweeps::Sweep<'_> {
+        lidar2map::sweeps::Sweep {
+            points_in_sensor: &self.points_in_sensor.points,
+            ego_from_sensor: self.ego_from_sensor,
+            world_from_ego: self.world_from_ego,
+            timestamp_s: self.timestamp_s,
+        }
     }
 }
 

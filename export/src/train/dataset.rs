@@ -13,7 +13,7 @@ use rayon::prelude::*;
 
 use crate::data::nuscenes::NuScenesDataset;
 use crate::data::rasterize::{MapGeometry, RasterOptions};
-use crate::data::sample::{FrameRecord, SampleOptions, TrainingSample};
+use crate::data::sample::{FrameRecord, LidarSweep, SampleOptions, TrainingSample};
 use crate::data::split::split_scenes;
 use crate::model::init::fnv1a;
 use crate::teacher::{CameraGeometry, SplatIndex};
@@ -262,16 +262,7 @@ pub fn prepare_frame(
         vehicle_grid: vehicles.then_some(grid),
     };
     let sample = TrainingSample::load(frame, map, &opts)?;
-    let sweeps: Vec<Sweep<'_>> = sample
-        .sweeps
-        .iter()
-        .map(|s| Sweep {
-            points_in_sensor: &s.points_in_sensor.points,
-            ego_from_sensor: s.ego_from_sensor,
-            world_from_ego: s.world_from_ego,
-            timestamp_s: s.timestamp_s,
-        })
-        .collect();
+    let sweeps: Vec<Sweep<'_>> = sample.sweeps.iter().map(LidarSweep::as_sweep).collect();
     let accumulated = accumulate_sweeps(&sweeps, &config.sweeps)?;
     let pillars = pillarize(&accumulated.points_in_ego, &grid)?;
     let labels = match (sample.map, sample.vehicles) {

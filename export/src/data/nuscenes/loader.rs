@@ -7,7 +7,6 @@
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 
-use lidar2map::points::{Point, PointCloud};
 use lidar2map::pose::Pose;
 use lidar2map::{Error, Result};
 
@@ -317,31 +316,4 @@ impl NuScenesDataset {
     pub fn map_geometry(&self, location: &str) -> Result<MapGeometry> {
         Ok(MapExpansion::read(&MapExpansion::path_for(&self.dataroot, location))?.to_map_geometry())
     }
-}
-
-/// Reads a nuScenes `.pcd.bin` (N x 5 little-endian f32: x, y, z, intensity, ring).
-///
-/// TEMPORARY: stands in for the SDK's `lidar2map::points::read_nuscenes_bin`, being written
-/// in another branch; replace every call with it once main has it, then delete this function.
-pub(crate) fn read_nuscenes_bin_until_sdk_merge(path: &Path) -> Result<PointCloud> {
-    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
-    if bytes.len() % 20 != 0 {
-        return Err(Error::format(
-            path,
-            format!(
-                "nuScenes .pcd.bin: length {} bytes is not a multiple of 20 (5 x f32 per point)",
-                bytes.len()
-            ),
-        ));
-    }
-    let mut cloud = PointCloud {
-        points: Vec::with_capacity(bytes.len() / 20),
-        ring: Vec::with_capacity(bytes.len() / 20),
-    };
-    for rec in bytes.chunks_exact(20) {
-        let f = |i: usize| f32::from_le_bytes([rec[4 * i], rec[4 * i + 1], rec[4 * i + 2], rec[4 * i + 3]]);
-        cloud.points.push(Point { x_m: f(0), y_m: f(1), z_m: f(2), intensity: f(3), time_lag_s: 0.0 });
-        cloud.ring.push(f(4).clamp(0.0, f32::from(u16::MAX)) as u16);
-    }
-    Ok(cloud)
 }
