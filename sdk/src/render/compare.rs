@@ -49,6 +49,35 @@ fn paint_points(canvas: &mut Canvas, grid: &GridSpec, points_in_ego: &[Point], s
     }
 }
 
+/// The layout both pictures share: `titles.len()` panels of `panel_w x panel_h` pixels in a
+/// row under their titles, the legend to their right and `caption` below. Draws the titles,
+/// the panels' borders, the legend and the caption; returns the canvas and each panel's
+/// top-left corner for the caller to paint into.
+fn titled_panels(
+    titles: &[&str],
+    panel_w: usize,
+    panel_h: usize,
+    entries: &[(&str, [u8; 3])],
+    caption: &str,
+) -> (Canvas, Vec<(i64, i64)>) {
+    let (legend_w, legend_h) = legend_size(entries);
+    let caption_h = super::font::text_height(caption, 2);
+    let n = titles.len();
+    let width = MARGIN + n * (panel_w + MARGIN) + legend_w + MARGIN;
+    let height = MARGIN + TITLE + panel_h.max(legend_h) + MARGIN + caption_h + MARGIN;
+    let mut canvas = Canvas::new(width, height, palette::BACKGROUND);
+    let top = (MARGIN + TITLE) as i64;
+    let corners: Vec<(i64, i64)> = (0..n).map(|k| ((MARGIN + k * (panel_w + MARGIN)) as i64, top)).collect();
+    for (title, &(x, y)) in titles.iter().zip(&corners) {
+        canvas.draw_text(x, MARGIN as i64, title, palette::FOREGROUND, 2);
+        canvas.stroke_rect(x - 1, y - 1, panel_w + 2, panel_h + 2, palette::PANEL_BORDER);
+    }
+    legend(&mut canvas, entries, (MARGIN + n * (panel_w + MARGIN)) as i64, top);
+    let caption_y = top + (panel_h.max(legend_h) + MARGIN) as i64;
+    canvas.draw_text(MARGIN as i64, caption_y, caption, palette::FOREGROUND, 2);
+    (canvas, corners)
+}
+
 /// Draws three panels of one frame on `prediction`'s grid: the LiDAR points seen from above
 /// (coloured by intensity), the predicted labels and the ground-truth `truth_labels`
 /// (`[rows, cols]`, row-major, the layout of [`LocalMap::labels`]), then a legend and
@@ -76,37 +105,20 @@ pub fn render_comparison(
     let names = prediction.class_names();
     let entries: Vec<(&str, [u8; 3])> =
         names.iter().enumerate().skip(1).map(|(i, n)| (n.as_str(), class_colour(i))).collect();
-    let (legend_w, legend_h) = legend_size(&entries);
-    let caption_h = super::font::text_height(caption, 2);
-
-    let width = MARGIN + 3 * (panel_w + MARGIN) + legend_w + MARGIN;
-    let height = MARGIN + TITLE + panel_h.max(legend_h) + MARGIN + caption_h + MARGIN;
-    let mut canvas = Canvas::new(width, height, palette::BACKGROUND);
-    let top = (MARGIN + TITLE) as i64;
     let titles = ["LIDAR FROM ABOVE", "PREDICTION", "GROUND TRUTH"];
-    for (k, title) in titles.iter().enumerate() {
-        let x = (MARGIN + k * (panel_w + MARGIN)) as i64;
-        canvas.draw_text(x, MARGIN as i64, title, palette::FOREGROUND, 2);
+    let (mut canvas, corners) = titled_panels(&titles, panel_w, panel_h, &entries, caption);
+    for (k, &(x, top)) in corners.iter().enumerate() {
         match k {
             0 => paint_points(&mut canvas, &grid, points_in_ego, s, x, top),
             1 => paint_labels(&mut canvas, prediction.labels(), rows, cols, s, x, top),
             _ => paint_labels(&mut canvas, truth_labels, rows, cols, s, x, top),
         }
-        canvas.stroke_rect(x - 1, top - 1, panel_w + 2, panel_h + 2, palette::PANEL_BORDER);
         // The ego position: a small cross.
         let ex = x + ((grid.y_max_m / grid.resolution_m) * s as f32) as i64;
         let ey = top + ((grid.x_max_m / grid.resolution_m) * s as f32) as i64;
         canvas.draw_line(ex - 4, ey, ex + 4, ey, palette::FOREGROUND);
         canvas.draw_line(ex, ey - 4, ex, ey + 4, palette::FOREGROUND);
     }
-    legend(&mut canvas, &entries, (MARGIN + 3 * (panel_w + MARGIN)) as i64, top);
-    canvas.draw_text(
-        MARGIN as i64,
-        top + (panel_h.max(legend_h) + MARGIN) as i64,
-        caption,
-        palette::FOREGROUND,
-        2,
-    );
     Ok(canvas)
 }
 
@@ -159,18 +171,10 @@ pub fn render_world_comparison(
     entries.push(("unobserved".into(), palette::BACKGROUND));
     entries.push(("ego path".into(), palette::FOREGROUND));
     let entries: Vec<(&str, [u8; 3])> = entries.iter().map(|(n, c)| (n.as_str(), *c)).collect();
-    let (legend_w, legend_h) = legend_size(&entries);
-    let caption_h = super::font::text_height(caption, 2);
-    let width = MARGIN + 2 * (panel_w + MARGIN) + legend_w + MARGIN;
-    let height = MARGIN + TITLE + panel_h.max(legend_h) + MARGIN + caption_h + MARGIN;
-    let mut canvas = Canvas::new(width, height, palette::BACKGROUND);
-    let top = (MARGIN + TITLE) as i64;
+    let titles = ["FUSED GLOBAL MAP", "GROUND TRUTH"];
+    let (mut canvas, corners) = titled_panels(&titles, panel_w, panel_h, &entries, caption);
     let m_per_px = fused.resolution_m * stride as f64 / zoom as f64;
-    for (k, (title, labels)) in
-        [("FUSED GLOBAL MAP", &fused.labels[..]), ("GROUND TRUTH", truth_labels)].into_iter().enumerate()
-    {
-        let x0 = (MARGIN + k * (panel_w + MARGIN)) as i64;
-        canvas.draw_text(x0, MARGIN as i64, title, palette::FOREGROUND, 2);
+    for (&(x0, top), labels) in corners.iter().zip([&fused.labels[..], truth_labels]) {
         for row in (0..rows).step_by(stride) {
             for col in (0..cols).step_by(stride) {
                 let label = labels[row * cols + col];
@@ -194,16 +198,7 @@ pub fn render_world_comparison(
             let ((ax, ay), (bx, by)) = (to_px(pair[0]), to_px(pair[1]));
             canvas.draw_line(ax, ay, bx, by, palette::FOREGROUND);
         }
-        canvas.stroke_rect(x0 - 1, top - 1, panel_w + 2, panel_h + 2, palette::PANEL_BORDER);
     }
-    legend(&mut canvas, &entries, (MARGIN + 2 * (panel_w + MARGIN)) as i64, top);
-    canvas.draw_text(
-        MARGIN as i64,
-        top + (panel_h.max(legend_h) + MARGIN) as i64,
-        caption,
-        palette::FOREGROUND,
-        2,
-    );
     Ok(canvas)
 }
 
