@@ -8,6 +8,7 @@
 
 pub mod engine;
 pub mod error;
+mod fast_math;
 pub mod global_map;
 pub mod grid;
 pub mod local_map;

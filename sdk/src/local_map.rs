@@ -7,6 +7,7 @@
 use rayon::prelude::*;
 
 use crate::error::{Error, Result};
+use crate::fast_math::exp_non_positive;
 use crate::grid::GridSpec;
 
 /// Pixels per parallel task of the softmax; smaller maps run on one thread.
@@ -35,6 +36,11 @@ impl LocalMap {
     /// [`Error::InvalidArgument`] for an invalid grid, fewer than 2 or more than 256 classes, a
     /// `logits` length that does not match, or a non-finite logit (named by class, row, col).
     pub fn from_logits(grid: GridSpec, class_names: Vec<String>, logits: &[f32]) -> Result<LocalMap> {
+        Self::from_logits_vec(grid, class_names, logits.to_vec())
+    }
+
+    /// [`LocalMap::from_logits`], turning the logits' own buffer into the probabilities.
+    pub fn from_logits_vec(grid: GridSpec, class_names: Vec<String>, logits: Vec<f32>) -> Result<LocalMap> {
         grid.validate()?;
         let classes = class_names.len();
         if !(2..=256).contains(&classes) {
@@ -61,7 +67,7 @@ impl LocalMap {
                 logits[i]
             )));
         }
-        let mut probabilities = logits.to_vec();
+        let mut probabilities = logits;
         let mut labels = vec![0u8; cells];
         softmax_argmax_in_place(&mut probabilities, &mut labels, classes);
         Ok(LocalMap { grid, class_names, probabilities, labels })
@@ -165,36 +171,73 @@ fn softmax_argmax_in_place(values: &mut [f32], labels: &mut [u8], classes: usize
         .map(|label_chunk| (planes.iter_mut().filter_map(|p| p.next()).collect(), label_chunk))
         .collect();
     let run = |(mut class_chunks, label_chunk): (Vec<&mut [f32]>, &mut [u8])| {
-        let mut scratch = vec![0f32; class_chunks.len()];
-        for (i, label) in label_chunk.iter_mut().enumerate() {
-            let mut best = 0usize;
-            let mut max = f32::NEG_INFINITY;
-            for (c, chunk) in class_chunks.iter().enumerate() {
-                let v = chunk.get(i).copied().unwrap_or(f32::NEG_INFINITY);
-                scratch[c] = v;
-                if v > max {
-                    max = v;
-                    best = c;
-                }
-            }
-            let mut sum = 0f32;
-            for s in scratch.iter_mut() {
-                *s = (*s - max).exp();
-                sum += *s;
-            }
-            let inv = 1.0 / sum;
-            for (c, chunk) in class_chunks.iter_mut().enumerate() {
-                if let Some(v) = chunk.get_mut(i) {
-                    *v = scratch[c] * inv;
-                }
-            }
-            *label = best as u8;
-        }
+        softmax_argmax_planes(&mut class_chunks, label_chunk)
     };
     if tasks.len() > 1 {
         tasks.into_par_iter().for_each(run);
     } else {
         tasks.into_iter().for_each(run);
+    }
+}
+
+/// Pixels a [`softmax_argmax_planes`] step computes together (SIMD over pixels).
+const LANES: usize = 8;
+
+/// Softmax and argmax of the pixels of `labels`, whose logits (probabilities out) are the
+/// same range of every class plane in `planes`.
+///
+/// Blocks of [`LANES`] pixels, each a fixed-size array per class, so the maximum, the
+/// exponentials and the normalisation run as vector operations. In the last, partial block
+/// the lanes past the end hold the previous block's finite values and are never written back.
+///
+/// # Shapes
+/// - `planes`: `classes` slices of `labels.len()` values each.
+fn softmax_argmax_planes(planes: &mut [&mut [f32]], labels: &mut [u8]) {
+    let classes = planes.len();
+    let mut block = vec![[0f32; LANES]; classes];
+    for (b, label_block) in labels.chunks_mut(LANES).enumerate() {
+        let (start, n) = (b * LANES, label_block.len());
+        for (values, plane) in block.iter_mut().zip(planes.iter()) {
+            let src = plane.get(start..start + n).unwrap_or_default();
+            // Fixed-size copies for whole blocks (a variable-length one is a library call).
+            match <&[f32; LANES]>::try_from(src) {
+                Ok(whole) => *values = *whole,
+                Err(_) => values[..src.len()].copy_from_slice(src),
+            }
+        }
+        let mut max = [f32::NEG_INFINITY; LANES];
+        let mut best = [0u8; LANES];
+        for (c, values) in block.iter().enumerate() {
+            for j in 0..LANES {
+                // Strictly greater: ties go to the lower class index.
+                let above = values[j] > max[j];
+                max[j] = if above { values[j] } else { max[j] };
+                best[j] = if above { c as u8 } else { best[j] };
+            }
+        }
+        let mut sum = [0f32; LANES];
+        for values in block.iter_mut() {
+            for j in 0..LANES {
+                values[j] = exp_non_positive(values[j] - max[j]);
+                sum[j] += values[j];
+            }
+        }
+        let inv: [f32; LANES] = std::array::from_fn(|j| 1.0 / sum[j]);
+        for (values, plane) in block.iter_mut().zip(planes.iter_mut()) {
+            for j in 0..LANES {
+                values[j] *= inv[j];
+            }
+            if let Some(dst) = plane.get_mut(start..start + n) {
+                match <&mut [f32; LANES]>::try_from(&mut *dst) {
+                    Ok(whole) => *whole = *values,
+                    Err(_) => dst.copy_from_slice(&values[..n]),
+                }
+            }
+        }
+        match <&mut [u8; LANES]>::try_from(&mut *label_block) {
+            Ok(whole) => *whole = best,
+            Err(_) => label_block.copy_from_slice(&best[..n]),
+        }
     }
 }
 

@@ -42,18 +42,20 @@
 //!   NaN or infinite; such points are dropped before the grid test and counted apart.
 //!
 //! # Performance
-//! Two passes. Pass 1 bins eight points at a time (branch-free, so the compiler vectorises the
-//! division and the grid test), adds each kept point to its cell's 16-byte accumulator and
-//! lists it. Pass 2 walks the kept points in order, turns a cell's sums into its centroid the
-//! first time one of its points comes up, and writes the 15 columns. Accumulators are
-//! touched sparsely and reset only where touched; there is no hashing and, once the buffers
-//! have grown to the largest frame seen, no allocation. One thread on purpose: pass 2 is bound
+//! Two passes and a short one between. Pass 1 bins eight points at a time (branch-free, so
+//! the compiler vectorises the division and the grid test), adds each kept point to its
+//! cell's 16-byte accumulator (one 4-lane addition: offsets and count) and lists the point,
+//! and the cell when it is new. The cells listed then turn their sums into centroids. Pass 2
+//! walks the kept points in order and writes the 15 columns, without a branch. Accumulators
+//! are touched sparsely and reset only where touched; there is no hashing and, once the
+//! buffers have grown to the largest frame seen, no allocation. One thread on purpose: pass 2 is bound
 //! by memory bandwidth (68 bytes written per kept point; splitting it over two threads saved
 //! about 0.1 ms of 1.2 ms on the 2-core development machine), and a second core does more
 //! good running the next frame's pillarization beside this frame's inference. Measured in
 //! `benches/benches/pillarize.rs`.
 
 use crate::error::{Error, Result};
+use crate::fast_math::floor_below_2_pow_23;
 use crate::grid::GridSpec;
 use crate::model_meta::POINT_FEATURES;
 use crate::points::Point;
@@ -63,23 +65,17 @@ pub const NUM_POINT_FEATURES: usize = 15;
 
 const _: () = assert!(NUM_POINT_FEATURES == POINT_FEATURES.len());
 
-/// The largest grid a [`Pillarizer`] accepts, in cells (16 bytes of accumulator per cell).
+/// The largest grid a [`Pillarizer`] accepts, in cells (32 bytes of state per cell).
 pub const MAX_GRID_CELLS: usize = 1 << 26;
 
 /// The most cells along one axis a [`Pillarizer`] accepts (binning uses exact f32 integers).
 pub const MAX_GRID_CELLS_PER_AXIS: usize = 1 << 22;
 
-/// The most points one run accepts (2^31 − 1: a cell's point count keeps its top bit free).
-pub const MAX_POINTS: usize = (1 << 31) - 1;
-
-/// Set in [`CellAccumulator::count`] once the cell's sums have become its centroid.
-const FINALISED: u32 = 1 << 31;
+/// The most points one run accepts (2^24: a cell's point count is an f32, exact up to 2^24).
+pub const MAX_POINTS: usize = 1 << 24;
 
 /// Points binned together (one pass-1 batch).
 const LANES: usize = 8;
-
-/// 2^23: adding it to an f32 in [0, 2^23) rounds that value to an integer.
-const TWO_POW_23: f32 = 8_388_608.0;
 
 /// Column of `pillar_point_count` in [`Pillars::features`].
 const COL_COUNT: usize = 5;
@@ -150,15 +146,17 @@ impl Pillars {
     }
 }
 
-/// Per-cell accumulator. During pass 1 `x, y, z` hold sums of offsets from the cell centre;
-/// once `count` has [`FINALISED`] set they hold the centroid. All zero between runs.
+/// Per-cell state, all zero between runs.
 #[derive(Clone, Copy, Debug, Default)]
-#[repr(C, align(16))]
+#[repr(C, align(32))]
 struct CellAccumulator {
-    count: u32,
-    x: f32,
-    y: f32,
-    z: f32,
+    /// `[x, y, z, count]`, one 16-byte lane group. During pass 1 `x, y, z` are sums of offsets
+    /// from the cell centre; once the cell is finalised they are its centroid. `count` is the
+    /// number of points as an exact f32 (at most [`MAX_POINTS`]).
+    sums: [f32; 4],
+    /// `[x, y, z, 0]` of the cell centre ([`GridSpec::cell_centre_m`], [`GridSpec::z_centre_m`]),
+    /// set when the cell is finalised.
+    centre: [f32; 4],
 }
 
 /// What pass 1 keeps of a point for pass 2.
@@ -168,10 +166,6 @@ struct KeptPoint {
     src: u32,
     /// Flat cell index.
     cell: u32,
-    /// Offset from the cell centre, x, metres.
-    dx_m: f32,
-    /// Offset from the cell centre, y, metres.
-    dy_m: f32,
 }
 
 /// The grid as pass 1 uses it.
@@ -197,6 +191,8 @@ struct Binning {
 #[derive(Clone, Copy, Debug, Default)]
 struct BinCounts {
     kept: usize,
+    /// Distinct cells of the kept points (listed in `Pillarizer::touched`).
+    pillars: usize,
     non_finite: usize,
     outside: usize,
 }
@@ -209,11 +205,14 @@ pub struct Pillarizer {
     binning: Binning,
     /// `grid.cells()` accumulators, then `LANES` scratch ones.
     cells: Vec<CellAccumulator>,
-    /// Cells touched in this run (the first `num_pillars` entries are valid).
+    /// Cells touched in this run, in the order of their first kept point (the first
+    /// `num_pillars` entries are valid).
     touched: Vec<u32>,
     /// Kept points of this run (the first `BinCounts::kept` entries are valid).
     kept: Vec<KeptPoint>,
     out: Pillars,
+    /// Run the passes compiled for AVX2 (the CPU has it; off in tests that compare both).
+    use_avx2: bool,
 }
 
 impl Pillarizer {
@@ -250,6 +249,7 @@ impl Pillarizer {
             touched: Vec::new(),
             kept: Vec::new(),
             out: Pillars::default(),
+            use_avx2: cpu_has_avx2(),
         })
     }
 
@@ -295,7 +295,26 @@ impl Pillarizer {
         result
     }
 
+    /// [`Self::pillarize_passes`], compiled for AVX2 when the CPU has it (the same arithmetic
+    /// on wider vectors: IEEE results do not depend on the vector width, so the output is
+    /// bit-identical either way; tested).
     fn pillarize(&mut self, points_in_ego: &[Point], out: &mut Pillars) -> Result<()> {
+        #[cfg(target_arch = "x86_64")]
+        if self.use_avx2 {
+            // SAFETY: `use_avx2` is set only when the CPU reports AVX2 (`Pillarizer::new`).
+            return unsafe { self.pillarize_avx2(points_in_ego, out) };
+        }
+        self.pillarize_passes(points_in_ego, out)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    fn pillarize_avx2(&mut self, points_in_ego: &[Point], out: &mut Pillars) -> Result<()> {
+        self.pillarize_passes(points_in_ego, out)
+    }
+
+    #[inline(always)]
+    fn pillarize_passes(&mut self, points_in_ego: &[Point], out: &mut Pillars) -> Result<()> {
         if points_in_ego.len() > MAX_POINTS {
             return Err(Error::InvalidArgument(format!(
                 "pillarize: {} points, at most {MAX_POINTS} supported",
@@ -303,6 +322,7 @@ impl Pillarizer {
             )));
         }
         let counts = self.bin_and_accumulate(points_in_ego);
+        out.num_pillars = counts.pillars;
         out.stats.kept = counts.kept;
         out.stats.dropped_non_finite = counts.non_finite;
         out.stats.dropped_outside_grid = counts.outside;
@@ -321,27 +341,34 @@ impl Pillarizer {
                 grid.z_max_m
             )));
         }
+        self.finalise_centroids(counts.pillars)?;
         out.features.resize(counts.kept * NUM_POINT_FEATURES, 0.0);
         out.cell_index.resize(counts.kept, 0);
-        let written = self.write_features(points_in_ego, counts.kept, out);
-        if written.is_err() {
-            // Cells touched in pass 1 may not all be listed yet: reset them all (never
-            // happens; an internal error).
-            self.cells.fill(CellAccumulator::default());
-        }
-        written
+        self.write_features(points_in_ego, counts.kept, out)
     }
 
-    /// Pass 2: turns each cell's sums into its centroid the first time one of its points
-    /// comes up (listing the cell in `touched`), and writes the 15 columns of every kept
-    /// point, in input order.
-    fn write_features(&mut self, points_in_ego: &[Point], kept: usize, out: &mut Pillars) -> Result<()> {
+    /// Between the passes: turns the sums of each touched cell into its centroid.
+    fn finalise_centroids(&mut self, pillars: usize) -> Result<()> {
         let grid = &self.grid;
-        let b = self.binning;
         let cols = grid.cols();
+        let z_centre_m = self.binning.z_centre_m;
+        for &cell in self.touched.get(..pillars).unwrap_or_default() {
+            let cell = cell as usize;
+            let acc = self.cells.get_mut(cell).ok_or_else(|| cell_out_of_range(cell, grid))?;
+            let (cx, cy) = grid.cell_centre_m(cell / cols, cell % cols);
+            let [sx, sy, sz, n] = acc.sums;
+            acc.sums = [cx + sx / n, cy + sy / n, z_centre_m + sz / n, n];
+            acc.centre = [cx, cy, z_centre_m, 0.0];
+        }
+        Ok(())
+    }
+
+    /// Pass 2: writes the 15 columns of every kept point, in input order, from the point, its
+    /// cell's centroid and its offset from the cell centre.
+    #[inline(always)]
+    fn write_features(&self, points_in_ego: &[Point], kept: usize, out: &mut Pillars) -> Result<()> {
         let kept = self.kept.get(..kept).unwrap_or_default();
         let rows = out.features.chunks_exact_mut(NUM_POINT_FEATURES).zip(out.cell_index.iter_mut());
-        let mut pillars = 0;
         for (kp, (row, cell_index)) in kept.iter().zip(rows) {
             let p = points_in_ego.get(kp.src as usize).ok_or_else(|| {
                 Error::Internal(format!(
@@ -351,37 +378,25 @@ impl Pillarizer {
                 ))
             })?;
             let cell = kp.cell as usize;
-            let acc = self.cells.get_mut(cell).ok_or_else(|| cell_out_of_range(cell, grid))?;
-            if acc.count & FINALISED == 0 {
-                let (cx, cy) = grid.cell_centre_m(cell / cols, cell % cols);
-                let n = acc.count as f32;
-                acc.x = cx + acc.x / n;
-                acc.y = cy + acc.y / n;
-                acc.z = b.z_centre_m + acc.z / n;
-                acc.count |= FINALISED;
-                if let Some(slot) = self.touched.get_mut(pillars) {
-                    *slot = kp.cell;
-                }
-                pillars += 1;
-                out.num_pillars = pillars;
-            }
-            let acc = *acc;
+            let acc = self.cells.get(cell).ok_or_else(|| cell_out_of_range(cell, &self.grid))?;
+            let [x, y, z, count] = acc.sums;
+            let [cx, cy, cz, _] = acc.centre;
             row.copy_from_slice(&[
                 p.x_m,
                 p.y_m,
                 p.z_m,
                 p.intensity,
                 p.time_lag_s,
-                (acc.count & !FINALISED) as f32,
-                p.x_m - acc.x,
-                p.y_m - acc.y,
-                p.z_m - acc.z,
-                acc.x,
-                acc.y,
-                acc.z,
-                kp.dx_m,
-                kp.dy_m,
-                p.z_m - b.z_centre_m,
+                count,
+                p.x_m - x,
+                p.y_m - y,
+                p.z_m - z,
+                x,
+                y,
+                z,
+                p.x_m - cx,
+                p.y_m - cy,
+                p.z_m - cz,
             ]);
             *cell_index = i64::from(kp.cell);
         }
@@ -390,14 +405,15 @@ impl Pillarizer {
 
     /// Pass 1: bins every point, adds the kept ones to their cells' accumulators and
     /// records them.
+    #[inline(always)]
     fn bin_and_accumulate(&mut self, points_in_ego: &[Point]) -> BinCounts {
         // Room for a whole batch past the last kept point: a batch writes a slot per lane.
         let room = points_in_ego.len() + LANES;
         if self.kept.len() < room {
             self.kept.resize(room, KeptPoint::default());
         }
-        if self.touched.len() < points_in_ego.len() {
-            self.touched.resize(points_in_ego.len(), 0);
+        if self.touched.len() < room {
+            self.touched.resize(room, 0);
         }
         let mut counts = BinCounts::default();
         let mut non_finite = [0u32; LANES];
@@ -483,33 +499,36 @@ impl Pillarizer {
         for j in 0..LANES {
             // `cell` is in range by construction (a grid cell or a scratch one); `get_mut`
             // keeps that a checked fact rather than a panic.
+            let mut first_in_cell = 0;
             if let Some(acc) = self.cells.get_mut(cell[j] as usize) {
-                acc.count = acc.count.wrapping_add(1);
-                acc.x += dx_m[j];
-                acc.y += dy_m[j];
-                acc.z += z[j] - b.z_centre_m;
+                let [x, y, z_sum, n] = acc.sums;
+                first_in_cell = (n == 0.0) as u32;
+                acc.sums = [x + dx_m[j], y + dy_m[j], z_sum + (z[j] - b.z_centre_m), n + 1.0];
             }
+            // Written for every lane, counted only for kept points (the slots past the count
+            // are overwritten by the next lane or batch).
             if let Some(slot) = self.kept.get_mut(counts.kept) {
-                *slot = KeptPoint { src: first + j as u32, cell: cell[j], dx_m: dx_m[j], dy_m: dy_m[j] };
+                *slot = KeptPoint { src: first + j as u32, cell: cell[j] };
+            }
+            if let Some(slot) = self.touched.get_mut(counts.pillars) {
+                *slot = cell[j];
             }
             counts.kept += valid[j] as usize;
+            counts.pillars += (valid[j] & first_in_cell) as usize;
         }
     }
 }
 
-/// `(floor(v), floor(v) as u32)` for `v` in [0, 2^23), branch-free and without a
-/// float-to-int conversion (which does not vectorise on x86-64's baseline): adding 2^23
-/// rounds `v` to the nearest integer, read back from the bits; one is taken off if that
-/// rounded up.
-#[inline(always)]
-fn floor_below_2_pow_23(v: f32) -> (f32, u32) {
-    let t = v + TWO_POW_23;
-    let nearest = t - TWO_POW_23;
-    let above = (nearest > v) as u32;
-    // 1.0 where it rounded up, else 0.0, by a mask rather than a select (which the x86
-    // back end may turn into an unpredictable branch in scalar code).
-    let one_if_above = f32::from_bits(1.0f32.to_bits() & above.wrapping_neg());
-    (nearest - one_if_above, t.to_bits().wrapping_sub(TWO_POW_23.to_bits()).wrapping_sub(above))
+/// Whether the passes may run compiled for AVX2.
+fn cpu_has_avx2() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        std::arch::is_x86_feature_detected!("avx2")
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
+    }
 }
 
 fn cell_out_of_range(cell: usize, grid: &GridSpec) -> Error {
@@ -694,28 +713,6 @@ mod tests {
     }
 
     #[test]
-    fn floor_is_exact() {
-        for v in [
-            0.0f32,
-            -0.0,
-            0.25,
-            0.5,
-            0.999_999_94,
-            1.0,
-            1.5,
-            2.5,
-            3.0,
-            199.999_98,
-            399.5,
-            4_194_303.5,
-            8_388_607.0,
-        ] {
-            let (f, i) = floor_below_2_pow_23(v);
-            assert_eq!((f, i), (v.floor(), v.floor() as u32), "{v}");
-        }
-    }
-
-    #[test]
     fn binning_matches_grid_cell_of_exactly() {
         // Points on and next to every cell edge of the map setting, plus a dense sweep.
         let g = GridSpec::MAP_SETTING;
@@ -781,6 +778,32 @@ mod tests {
         pz.run_into(&b, &mut out).unwrap();
         pz.run_into(&a, &mut out).unwrap();
         assert_eq!(out, fresh_a);
+    }
+
+    #[test]
+    fn avx2_and_baseline_passes_are_bit_identical() {
+        let g = GridSpec::MAP_SETTING;
+        let mut points = cloud(20_003, 3);
+        // Non-finite channels and points outside each bound, spread through the batches.
+        for (i, p) in points.iter_mut().enumerate().step_by(97) {
+            match i % 5 {
+                0 => p.intensity = f32::NAN,
+                1 => p.x_m = f32::INFINITY,
+                2 => p.z_m = g.z_max_m,
+                3 => p.y_m = g.y_min_m - 0.01,
+                _ => p.time_lag_s = f32::NEG_INFINITY,
+            }
+        }
+        let mut baseline = Pillarizer::new(g).unwrap();
+        baseline.use_avx2 = false;
+        let expected = baseline.run(&points).unwrap().clone();
+        assert!(expected.stats.dropped_non_finite > 0 && expected.stats.dropped_outside_grid > 0);
+        let mut dispatched = Pillarizer::new(g).unwrap();
+        let got = dispatched.run(&points).unwrap();
+        assert_eq!(got.cell_index, expected.cell_index);
+        assert_eq!((got.num_pillars, got.stats), (expected.num_pillars, expected.stats));
+        let bits = |p: &Pillars| p.features.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+        assert_eq!(bits(got), bits(&expected));
     }
 
     #[test]

@@ -45,24 +45,30 @@ pub struct FrameStats {
     pub pillars: usize,
 }
 
-/// Reusable pillarizers, one per concurrent caller, so frames allocate little.
+/// Reusable pillarizers, one per concurrent caller, each with its own output buffers, so
+/// a steady stream of frames allocates nothing for pillars.
 #[derive(Debug, Default)]
 pub(crate) struct PillarizerPool(Mutex<Vec<Pillarizer>>);
 
 impl PillarizerPool {
-    /// Pillarizes `points_in_ego` on `grid` with a pooled [`Pillarizer`].
-    fn pillarize(&self, points_in_ego: &[Point], grid: &GridSpec) -> Result<Pillars> {
+    /// Pillarizes `points_in_ego` on `grid` with a pooled [`Pillarizer`] and hands the
+    /// pillars, in its buffers, to `use_pillars`.
+    fn with_pillars<T>(
+        &self,
+        points_in_ego: &[Point],
+        grid: &GridSpec,
+        use_pillars: impl FnOnce(&Pillars) -> T,
+    ) -> Result<T> {
         let pooled = self.0.lock().ok().and_then(|mut v| v.pop());
         let mut pillarizer = match pooled {
             Some(p) => p,
             None => Pillarizer::new(*grid)?,
         };
-        let mut out = Pillars::default();
-        let result = pillarizer.run_into(points_in_ego, &mut out);
+        let result = pillarizer.run(points_in_ego).map(use_pillars);
         if let Ok(mut v) = self.0.lock() {
             v.push(pillarizer);
         }
-        result.map(|()| out)
+        result
     }
 }
 
@@ -121,11 +127,17 @@ impl Engine {
         let t0 = Instant::now();
         let max_points = self.meta.sweeps.max_points as usize;
         let kept = trim_points(points_in_ego, max_points);
-        let pillars = self.pillarizers.pillarize(&kept, &self.meta.grid)?;
-        let t1 = Instant::now();
-        let logits = self.run_logits(&pillars)?;
+        let (logits, stats, num_pillars, t1) =
+            self.pillarizers.with_pillars(&kept, &self.meta.grid, |pillars| {
+                let t1 = Instant::now();
+                // Made here on the model's grid: finite features, indices inside the grid, so the
+                // input checks of `run_model_inputs` are skipped.
+                let logits = self.run_checked_inputs(&pillars.features, &pillars.cell_index);
+                (logits, pillars.stats, pillars.num_pillars, t1)
+            })?;
+        let logits = logits?;
         let t2 = Instant::now();
-        let map = LocalMap::from_logits(self.meta.grid, self.meta.classes.clone(), &logits)?;
+        let map = LocalMap::from_logits_vec(self.meta.grid, self.meta.classes.clone(), logits)?;
         let t3 = Instant::now();
         let timings = FrameTimings {
             pillarize: t1 - t0,
@@ -134,8 +146,8 @@ impl Engine {
             stats: FrameStats {
                 points_given: points_in_ego.len(),
                 points_trimmed: points_in_ego.len() - kept.len(),
-                pillarization: pillars.stats,
-                pillars: pillars.num_pillars,
+                pillarization: stats,
+                pillars: num_pillars,
             },
         };
         Ok((map, timings))

@@ -3,6 +3,7 @@
 use std::path::Path;
 
 use half::f16;
+use half::slice::HalfFloatSliceExt;
 use ort::session::Session;
 use ort::value::{Tensor, TensorElementType, TensorRef};
 
@@ -72,7 +73,9 @@ pub(crate) fn run(
             session.run(ort::inputs![INPUT_POINT_FEATURES => features, INPUT_POINT_CELL_INDEX => index])
         }
         Precision::Fp16 => {
-            let halves: Vec<f16> = point_features.iter().map(|&v| f16::from_f32(v)).collect();
+            let mut halves = vec![f16::ZERO; point_features.len()];
+            // Vectorised (F16C where the CPU has it), rounding to nearest even as `from_f32`.
+            halves.convert_from_f32_slice(point_features);
             let features =
                 Tensor::from_array(([n, width], halves)).map_err(|e| ort_err("feature tensor", e))?;
             session.run(ort::inputs![INPUT_POINT_FEATURES => features, INPUT_POINT_CELL_INDEX => index])
@@ -98,13 +101,12 @@ pub(crate) fn run(
         Some(TensorElementType::Float32) => {
             logits.try_extract_tensor::<f32>().map_err(|e| ort_err("reading logits", e))?.1.to_vec()
         }
-        Some(TensorElementType::Float16) => logits
-            .try_extract_tensor::<f16>()
-            .map_err(|e| ort_err("reading logits", e))?
-            .1
-            .iter()
-            .map(|v| v.to_f32())
-            .collect(),
+        Some(TensorElementType::Float16) => {
+            let halves = logits.try_extract_tensor::<f16>().map_err(|e| ort_err("reading logits", e))?.1;
+            let mut values = vec![0f32; halves.len()];
+            halves.convert_to_f32_slice(&mut values);
+            values
+        }
         other => {
             return Err(Error::Inference(format!(
                 "{}: output {OUTPUT_LOGITS}: expected f32 or f16, found {other:?}",

@@ -272,6 +272,11 @@ impl Engine {
     /// [`Error::ModelMismatch`] for an output that differs from the metadata.
     pub fn run_model_inputs(&self, point_features: &[f32], point_cell_index: &[i64]) -> Result<Vec<f32>> {
         io::check_inputs(point_features, point_cell_index, self.meta.grid.cells())?;
+        self.run_checked_inputs(point_features, point_cell_index)
+    }
+
+    /// [`Engine::run_model_inputs`] on inputs known to pass its checks.
+    fn run_checked_inputs(&self, point_features: &[f32], point_cell_index: &[i64]) -> Result<Vec<f32>> {
         self.pool.with_session(|session| {
             io::run(&self.path, &self.meta, session, point_features, point_cell_index)
         })

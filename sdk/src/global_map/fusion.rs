@@ -7,42 +7,11 @@
 use half::slice::HalfFloatSliceExt;
 
 use super::tile::{LogOdds, Tile};
+use crate::fast_math::fast_ln;
 
 /// Probabilities are clamped to `[PROBABILITY_EPS, 1 - PROBABILITY_EPS]` before the logit, so
 /// 0, 1 and NaN give finite log-odds (NaN counts as 0).
 pub const PROBABILITY_EPS: f32 = 1e-6;
-
-/// `a * b + c`, fused when `fma` (only pass `true` in code compiled with the `fma` target
-/// feature; elsewhere `mul_add` is a slow library call).
-#[inline(always)]
-pub(crate) fn madd(fma: bool, a: f32, b: f32, c: f32) -> f32 {
-    if fma {
-        a.mul_add(b, c)
-    } else {
-        a * b + c
-    }
-}
-
-/// `ln(x)` for positive normal f32, accurate to about 1e-7 absolute; branch-free, so loops
-/// over slices vectorise.
-#[inline(always)]
-fn fast_ln(x: f32, fma: bool) -> f32 {
-    let bits = x.to_bits();
-    let exponent = ((bits >> 23) & 0xff) as i32 - 127;
-    let mantissa = f32::from_bits((bits & 0x007f_ffff) | 0x3f80_0000); // [1, 2)
-                                                                       // Move the mantissa into [sqrt(1/2), sqrt(2)) so the series below converges fast.
-    let big = mantissa > std::f32::consts::SQRT_2;
-    let m = if big { mantissa * 0.5 } else { mantissa };
-    let e = if big { exponent + 1 } else { exponent } as f32;
-    // ln(m) = 2 atanh(z), z = (m - 1) / (m + 1), |z| < 0.172: the odd series to z^7
-    // (the first term left out, 2 z^9 / 9, is below 3e-8).
-    let z = (m - 1.0) / (m + 1.0);
-    let z2 = z * z;
-    let s = madd(fma, z2, 2.0 / 7.0, 2.0 / 5.0);
-    let s = madd(fma, z2, s, 2.0 / 3.0);
-    let s = madd(fma, z2, s, 2.0);
-    madd(fma, e, std::f32::consts::LN_2, z * s)
-}
 
 /// [`logit`], with fused multiply-adds when `fma`.
 #[inline(always)]

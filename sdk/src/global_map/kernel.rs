@@ -9,6 +9,7 @@
 use super::fusion::Update;
 use super::tile::Tile;
 use super::warp::{RowSpan, TilePlan, WarpPlan};
+use crate::fast_math::floor_below_2_pow_23;
 
 /// Transposes `[classes, cells]` probabilities into `[cells, classes]` (into `out`), so a
 /// cell's classes are adjacent for the sampler.
@@ -53,14 +54,30 @@ fn interleave_impl(probabilities: &[f32], classes: usize, out: &mut Vec<f32>) {
         out.clear();
         out.resize(cells * classes, 0.0);
     }
-    // Blocks of 4 cells: 4 contiguous reads per class, one contiguous write.
+    // Blocks of B cells.
     const B: usize = 4;
-    for (block, dst) in out.chunks_exact_mut(B * classes).enumerate() {
-        for class in 0..classes {
-            let from = class * cells + block * B;
-            let Some(src) = probabilities.get(from..from + B) else { return };
-            for (k, &p) in src.iter().enumerate() {
-                dst[k * classes + class] = p;
+    if classes == 4 {
+        // The common case: each block is a 4 x 4 transpose, done in registers.
+        let (p0, rest) = probabilities.split_at(cells);
+        let (p1, rest) = rest.split_at(cells);
+        let (p2, p3) = rest.split_at(cells);
+        let pairs =
+            p0.chunks_exact(B).zip(p1.chunks_exact(B)).zip(p2.chunks_exact(B).zip(p3.chunks_exact(B)));
+        for (dst, ((a, b), (c, d))) in out.chunks_exact_mut(B * 4).zip(pairs) {
+            dst.copy_from_slice(&[
+                a[0], b[0], c[0], d[0], a[1], b[1], c[1], d[1], a[2], b[2], c[2], d[2], a[3], b[3], c[3],
+                d[3],
+            ]);
+        }
+    } else {
+        // B contiguous reads per class, one contiguous write.
+        for (block, dst) in out.chunks_exact_mut(B * classes).enumerate() {
+            for class in 0..classes {
+                let from = class * cells + block * B;
+                let Some(src) = probabilities.get(from..from + B) else { return };
+                for (k, &p) in src.iter().enumerate() {
+                    dst[k * classes + class] = p;
+                }
             }
         }
     }
@@ -226,7 +243,11 @@ fn sample_span_const<const C: usize>(
     out: &mut [f32],
 ) -> bool {
     let (rows, cols) = (plan.local_rows, plan.local_cols);
-    let (x_max, y_max) = (cols as i32 - 2, rows as i32 - 2);
+    if rows.max(cols) > MAX_CELLS_PER_AXIS_FOR_LANES || interleaved.len() > u32::MAX as usize {
+        return sample_span(C, plan, span, interleaved, out);
+    }
+    // Exact in f32 (at most 2^22).
+    let (x_max, y_max) = ((cols - 2) as f32, (rows - 2) as f32);
     let row_stride = cols * C;
     let (fx0, fy0, dfx, dfy) = (span.fx_at_col0, span.fy_at_col0, plan.dfx_per_col, plan.dfy_per_col);
     let len = span.len as usize;
@@ -237,13 +258,14 @@ fn sample_span_const<const C: usize>(
         let fx: [f32; LANES] = std::array::from_fn(|j| fx0 + col[j] * dfx);
         let fy: [f32; LANES] = std::array::from_fn(|j| fy0 + col[j] * dfy);
         // Cell pair (x0, x0 + 1) with x0 in [0, cols - 2]; the weight, clamped to [0, 1],
-        // holds the border value beyond the outer cell centres.
-        let x0: [i32; LANES] = std::array::from_fn(|j| (fx[j] as i32).clamp(0, x_max));
-        let y0: [i32; LANES] = std::array::from_fn(|j| (fy[j] as i32).clamp(0, y_max));
-        let wx: [f32; LANES] = std::array::from_fn(|j| clamp01(fx[j] - x0[j] as f32));
-        let wy: [f32; LANES] = std::array::from_fn(|j| clamp01(fy[j] - y0[j] as f32));
-        let index: [u32; LANES] =
-            std::array::from_fn(|j| (y0[j] as u32 * cols as u32 + x0[j] as u32) * C as u32);
+        // holds the border value beyond the outer cell centres. x0 is the same as
+        // `(fx as i32).clamp(0, cols - 2)` in `sample_span`, but computed in f32 (a
+        // saturating float-to-int cast does not vectorise).
+        let x0: [(f32, u32); LANES] = std::array::from_fn(|j| floor_below_2_pow_23(clamp_0_to(fx[j], x_max)));
+        let y0: [(f32, u32); LANES] = std::array::from_fn(|j| floor_below_2_pow_23(clamp_0_to(fy[j], y_max)));
+        let wx: [f32; LANES] = std::array::from_fn(|j| clamp01(fx[j] - x0[j].0));
+        let wy: [f32; LANES] = std::array::from_fn(|j| clamp01(fy[j] - y0[j].0));
+        let index: [u32; LANES] = std::array::from_fn(|j| (y0[j].1 * cols as u32 + x0[j].1) * C as u32);
         for (j, dst) in group.chunks_exact_mut(C).enumerate() {
             let i = index[j] as usize;
             // One check for the 2 x 2 cells: rows y0 and y0 + 1, columns x0 and x0 + 1.
@@ -264,6 +286,23 @@ fn sample_span_const<const C: usize>(
         }
     }
     true
+}
+
+/// The most cells along an axis of a local map that [`sample_span_const`] handles (cell
+/// positions as exact f32 below 2^23; the class-interleaved index, below 2^32, in u32);
+/// larger maps take
+/// [`sample_span`].
+const MAX_CELLS_PER_AXIS_FOR_LANES: usize = 1 << 22;
+
+/// `v` clamped to `[0, hi]` (`hi >= 0`), NaN to 0, as comparisons (min / max instructions).
+#[inline(always)]
+fn clamp_0_to(v: f32, hi: f32) -> f32 {
+    let v = if v > 0.0 { v } else { 0.0 };
+    if v < hi {
+        v
+    } else {
+        hi
+    }
 }
 
 /// `d` clamped to [0, 1], written as comparisons so it compiles to min / max instructions.
