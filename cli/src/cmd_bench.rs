@@ -2,6 +2,15 @@
 //! goes (read, pillarize, run, softmax / argmax), model GFLOPs and achieved GFLOP/s, the SDK's
 //! overhead over a bare ONNX Runtime `Session::run` on the same input, peak memory and the
 //! machine.
+//!
+//! The GFLOPs are counted from the ONNX graph ([`lidar2map_export::onnx::flops`]: 2 x the MACs
+//! of `Conv`, `ConvTranspose`, `MatMul` and `Gemm`, shapes propagated with the number of points
+//! fed to the model in the last frame), so any exported model gets a number, FP32 and FP16
+//! alike; a graph the counter cannot follow reports the GFLOPs as unknown, with the reason.
+//! When the metadata's `train_config` holds a student configuration, the analytical count
+//! ([`lidar2map_export::model::macs::student_cost`]) is a cross-check: a difference is printed
+//! (the two agree exactly on the exporter's students). The JSON adds `elementwise_gops` (output
+//! elements of the other arithmetic nodes, 10^9), `gflops_config` and `gflops_error`.
 
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
@@ -17,6 +26,7 @@ use lidar2map::points::{read_points, Point, PointFormat};
 use lidar2map::{Error, Result};
 use lidar2map_export::model::macs::student_cost;
 use lidar2map_export::model::StudentConfig;
+use lidar2map_export::onnx::flops;
 use ort::session::Session;
 use ort::value::{Tensor, TensorRef};
 
@@ -169,7 +179,9 @@ pub fn run(args: &BenchArgs) -> Result<()> {
         let value: serde_json::Value = serde_json::from_str(&meta.train_config).ok()?;
         serde_json::from_value(value.get("student")?.clone()).ok()
     });
-    let gflops = config.as_ref().map(|c| student_cost(c, points_fed).gflops());
+    // Before counting: parsing the model again must not raise the benchmark's peak memory.
+    let peak_memory_kib = vm_hwm_kib();
+    let counted = flops::count_file(engine.model_path(), points_fed);
     let report = Report {
         model: &args.model,
         meta: &meta,
@@ -185,8 +197,11 @@ pub fn run(args: &BenchArgs) -> Result<()> {
         points_fed,
         load_s,
         stages,
-        gflops,
-        peak_memory_kib: vm_hwm_kib(),
+        gflops: counted.as_ref().ok().map(|c| c.gflops()),
+        elementwise_gops: counted.as_ref().ok().map(|c| c.elementwise_outputs() as f64 * 1e-9),
+        gflops_error: counted.as_ref().err().map(|e| e.to_string()),
+        gflops_config: config.as_ref().map(|c| student_cost(c, points_fed).gflops()),
+        peak_memory_kib,
         machine: Machine::describe(),
     };
     if args.json {
@@ -347,7 +362,14 @@ struct Report<'a> {
     points_fed: usize,
     load_s: f64,
     stages: StageMedians,
+    /// Counted from the ONNX graph at `points_fed` points; `None` when the graph cannot be
+    /// followed (`gflops_error` says why).
     gflops: Option<f64>,
+    /// Output elements of the arithmetic nodes that are not MACs, 10^9.
+    elementwise_gops: Option<f64>,
+    gflops_error: Option<String>,
+    /// The analytical count from the metadata's student configuration, if it has one.
+    gflops_config: Option<f64>,
     peak_memory_kib: Option<u64>,
     machine: Machine,
 }
@@ -397,6 +419,9 @@ impl Report<'_> {
                 "bare_session_run": (s.bare_run > 0.0).then_some(s.bare_run),
             },
             "gflops": self.gflops,
+            "elementwise_gops": self.elementwise_gops,
+            "gflops_error": self.gflops_error,
+            "gflops_config": self.gflops_config,
             "achieved_gflops_per_s": self.achieved_gflops_per_s(),
             "sdk_overhead_ratio": self.sdk_overhead(),
             "peak_memory_kib": self.peak_memory_kib,
@@ -459,10 +484,28 @@ impl Report<'_> {
         }
         match (self.gflops, self.achieved_gflops_per_s()) {
             (Some(g), Some(r)) => println!(
-                "model            {g:.2} GFLOP per frame (2 x MACs), {r:.1} GFLOP/s achieved in the run"
+                "model            {g:.2} GFLOP per frame (2 x MACs, from the ONNX graph), {r:.1} GFLOP/s \
+                 achieved in the run"
             ),
-            _ => {
-                println!("model            GFLOPs unknown (no student config in the metadata's train_config)")
+            (Some(g), None) => {
+                println!("model            {g:.2} GFLOP per frame (2 x MACs, from the ONNX graph)")
+            }
+            (None, _) => println!(
+                "model            GFLOPs unknown: {}",
+                self.gflops_error.as_deref().unwrap_or("no count")
+            ),
+        }
+        if let Some(e) = self.elementwise_gops {
+            println!(
+                "                 {e:.3} G elementwise outputs (batch norms, ReLUs, additions, resizes, ...)"
+            );
+        }
+        if let (Some(graph), Some(config)) = (self.gflops, self.gflops_config) {
+            if (graph - config).abs() > 1e-9 {
+                println!(
+                    "cross-check      the student config in the metadata gives {config:.4} GFLOP, the graph \
+                     {graph:.4}: the model differs from its config"
+                );
             }
         }
         match self.peak_memory_kib {

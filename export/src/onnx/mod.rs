@@ -6,6 +6,7 @@
 //! `point_cell_index` `[N, 1]` (int64), output `logits` `[1, classes, rows, cols]`, no softmax.
 
 pub mod capture;
+pub mod flops;
 pub mod fp16;
 pub mod graph;
 pub mod rewrite;
