@@ -7,52 +7,13 @@
 use lidar2map::engine::Engine;
 use lidar2map::model_meta::{INPUT_POINT_CELL_INDEX, INPUT_POINT_FEATURES};
 use lidar2map::pillars::{pillarize, Pillars};
-use lidar2map::points::Point;
-use lidar2map::sweeps::{accumulate_sweeps, Sweep};
 use lidar2map_export::burn::prelude::Device;
-use lidar2map_export::data::nuscenes::NuScenesDataset;
-use lidar2map_export::data::sample::{LidarSweep, SampleOptions, TrainingSample};
-use lidar2map_export::data::synth::{generate, GenerateConfig};
 use lidar2map_export::model::StudentConfig;
 use lidar2map_export::onnx::verify::{self, NpyArray, NpyData};
 use lidar2map_export::onnx::{export_untrained, untrained_student};
-use lidar2map_tests::nuscenes_points_in_ego;
+use lidar2map_tests::{argmax_agreement, max_abs_diff, nuscenes_points_in_ego, synthetic_points_in_ego};
 
 const SEED: u64 = 11;
-
-/// The first keyframe of a one-scene synthetic dataset, its sweeps accumulated in its ego frame.
-fn synthetic_points_in_ego(dir: &std::path::Path) -> Vec<Point> {
-    let root = dir.join("synth");
-    let config = GenerateConfig {
-        out_dir: root.clone(),
-        scenes: 1,
-        cameras: 0,
-        scene_duration_s: 1.0,
-        progress: false,
-        ..GenerateConfig::default()
-    };
-    generate(&config).unwrap();
-    let dataset = NuScenesDataset::open(&root, &config.version).unwrap();
-    let scene = dataset.scene_names()[0].clone();
-    let frame = dataset.scene_frames(&scene).unwrap().pop().unwrap();
-    let options = SampleOptions { load_points: true, map_grid: None, ..SampleOptions::default() };
-    let sample = TrainingSample::load(&frame, None, &options).unwrap();
-    let sweeps: Vec<Sweep<'_>> = sample.sweeps.iter().map(LidarSweep::as_sweep).collect();
-    accumulate_sweeps(&sweeps, &lidar2map::model_meta::SweepSpec::REFERENCE).unwrap().points_in_ego
-}
-
-fn argmax_agreement(a: &[f32], b: &[f32], classes: usize) -> f64 {
-    let cells = a.len() / classes;
-    let argmax = |v: &[f32], cell: usize| {
-        (0..classes).fold(0, |best, c| if v[c * cells + cell] > v[best * cells + cell] { c } else { best })
-    };
-    (0..cells).filter(|&c| argmax(a, c) == argmax(b, c)).count() as f64 / cells as f64
-}
-
-fn max_abs(a: &[f32], b: &[f32]) -> f32 {
-    assert_eq!(a.len(), b.len());
-    a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0, f32::max)
-}
 
 /// Python `onnxruntime` on the same pillars (FP32 model).
 fn python_logits(
@@ -96,14 +57,14 @@ fn sdk_onnxruntime_equals_burn_and_python_on_real_and_synthetic_frames() {
         let burn = model.forward_host(&pillars.features, &pillars.cell_index, &device).unwrap();
         let sdk32 = fp32.run_logits(&pillars).unwrap();
         let sdk16 = fp16.run_logits(&pillars).unwrap();
-        let d32 = max_abs(&sdk32, &burn);
+        let d32 = max_abs_diff(&sdk32, &burn);
         let (a32, a16) = (argmax_agreement(&sdk32, &burn, classes), argmax_agreement(&sdk16, &burn, classes));
         println!(
             "{name}: {} points, {} pillars: SDK FP32 vs Burn max|dlogit| {d32:.2e}, argmax {:.4} %; SDK FP16 vs Burn max|dlogit| {:.2e}, argmax {:.4} %",
             points.len(),
             pillars.num_pillars,
             100.0 * a32,
-            max_abs(&sdk16, &burn),
+            max_abs_diff(&sdk16, &burn),
             100.0 * a16
         );
         assert!(d32 <= 1e-3, "{name}: FP32 max |dlogit| {d32} > 1e-3");
@@ -113,7 +74,7 @@ fn sdk_onnxruntime_equals_burn_and_python_on_real_and_synthetic_frames() {
         // The same file in Python's onnxruntime gives the SDK's logits.
         let work = dir.path().join(name.replace(' ', "_"));
         let py = python_logits(&python, &models.fp32, &pillars, &work);
-        let dpy = max_abs(&py, &sdk32);
+        let dpy = max_abs_diff(&py, &sdk32);
         println!("{name}: Python onnxruntime vs SDK max|dlogit| {dpy:.2e}");
         assert!(dpy <= 1e-5, "{name}: Python onnxruntime and the SDK differ by {dpy}");
     }
