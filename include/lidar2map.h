@@ -422,6 +422,12 @@ typedef struct l2m_global_map_options_t {
    * for a uniform prior `1 / class_count`.
    */
   const float *prior_probabilities;
+  /**
+   * Sensor range, metres: cells farther than this from the ego origin are left unobserved
+   * by each local map (the student's far cells are its least reliable). 0 (default): the
+   * whole local map.
+   */
+  double max_range_m;
 } l2m_global_map_options_t;
 
 /**
@@ -642,7 +648,7 @@ const char *l2m_status_name(uint32_t status);
 
 /**
  * The defaults: 0.15 m cells, 256-cell tiles, log-odds clamped to [-2, +3.5], 16-bit storage,
- * uniform prior.
+ * uniform prior, no range limit.
  */
 struct l2m_global_map_options_t l2m_global_map_options_default(void);
 

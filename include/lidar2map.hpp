@@ -234,6 +234,8 @@ class GlobalMapOptions {
     return *this;
   }
   GlobalMapOptions& storage_f32(bool on) { raw_.storage_f32 = on ? 1u : 0u; return *this; }
+  /// Cells farther than this from the ego origin stay unobserved; 0 (the default): no limit.
+  GlobalMapOptions& max_range_m(double r) { raw_.max_range_m = r; return *this; }
   /// One prior probability per class; empty (the default): uniform.
   GlobalMapOptions& prior_probabilities(std::vector<float> p) { prior_ = std::move(p); return *this; }
 

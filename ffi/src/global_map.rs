@@ -40,10 +40,14 @@ pub struct l2m_global_map_options_t {
     /// Prior probability of each class (`class_count` floats, read during the call), or NULL
     /// for a uniform prior `1 / class_count`.
     pub prior_probabilities: *const f32,
+    /// Sensor range, metres: cells farther than this from the ego origin are left unobserved
+    /// by each local map (the student's far cells are its least reliable). 0 (default): the
+    /// whole local map.
+    pub max_range_m: f64,
 }
 
 /// The defaults: 0.15 m cells, 256-cell tiles, log-odds clamped to [-2, +3.5], 16-bit storage,
-/// uniform prior.
+/// uniform prior, no range limit.
 #[no_mangle]
 pub extern "C" fn l2m_global_map_options_default() -> l2m_global_map_options_t {
     let d = GlobalMapConfig::new(Vec::new(), 0.15);
@@ -54,6 +58,7 @@ pub extern "C" fn l2m_global_map_options_default() -> l2m_global_map_options_t {
         log_odds_max: d.log_odds_max,
         storage_f32: u32::from(d.storage == Storage::F32),
         prior_probabilities: std::ptr::null(),
+        max_range_m: d.max_range_m.unwrap_or(0.0),
     }
 }
 
@@ -159,6 +164,8 @@ pub unsafe extern "C" fn l2m_global_map_create(
         config.log_odds_min = o.log_odds_min;
         config.log_odds_max = o.log_odds_max;
         config.storage = if o.storage_f32 != 0 { Storage::F32 } else { Storage::F16 };
+        // 0 is "no limit"; anything else (negative, NaN) is checked by the config.
+        config.max_range_m = (o.max_range_m != 0.0).then_some(o.max_range_m);
         if !o.prior_probabilities.is_null() {
             // SAFETY: `class_count` floats per the contract.
             config.prior_probabilities =

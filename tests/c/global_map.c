@@ -116,6 +116,7 @@ int main(int argc, char** argv) {
   l2m_local_map_info_t li;
   l2m_global_map_t* map = NULL;
   l2m_global_map_t* loaded = NULL;
+  l2m_global_map_t* near_map = NULL; /* the same map with a 10 m sensor range */
   l2m_global_map_info_t info, info_loaded;
   l2m_global_map_options_t gopt = l2m_global_map_options_default();
   l2m_point_buffer_t points;
@@ -176,6 +177,12 @@ int main(int argc, char** argv) {
   gopt.resolution_m = li.grid.resolution_m;
   printf("global map resolution %.17g m\n", gopt.resolution_m);
   EXPECT_STATUS(l2m_global_map_create(names, classes, &gopt, &map), L2M_OK, NULL);
+  {
+    /* Created while the engine (which owns the class names) lives. */
+    l2m_global_map_options_t ranged = gopt;
+    ranged.max_range_m = 10.0;
+    EXPECT_STATUS(l2m_global_map_create(names, classes, &ranged, &near_map), L2M_OK, NULL);
+  }
   if (map == NULL) return 1;
   {
     int class_names_are_the_engines = 1;
@@ -285,6 +292,27 @@ int main(int argc, char** argv) {
       for (i = 0; i < classes; ++i) exactly_the_uniform_prior &= q.probabilities[i] == 1.0f / (float)classes;
       EXPECT_TRUE(q.label == L2M_UNOBSERVED_LABEL && q.observations == 0 && exactly_the_uniform_prior);
     }
+  }
+
+  /* A sensor range: with max_range_m = 10 the same frame observes a cell 5 m ahead, but not
+     one 10.5 m ahead or beside, which the unlimited map did observe. */
+  {
+    query_t q, q_all;
+    double xw, yw;
+    if (near_map == NULL) return 1;
+    EXPECT_STATUS(l2m_global_map_integrate(near_map, local, &pose_a), L2M_OK, NULL);
+    to_world(a, 5.0, 0.3, &xw, &yw);
+    if (query(near_map, xw, yw, &q)) EXPECT_TRUE(q.observations == 1 && q.label != L2M_UNOBSERVED_LABEL);
+    to_world(a, 10.5, 0.3, &xw, &yw);
+    if (query(near_map, xw, yw, &q) && query(map, xw, yw, &q_all)) {
+      EXPECT_TRUE(q.observations == 0 && q.label == L2M_UNOBSERVED_LABEL && q_all.observations == 1);
+    }
+    to_world(a, 0.3, -10.5, &xw, &yw);
+    if (query(near_map, xw, yw, &q) && query(map, xw, yw, &q_all)) {
+      EXPECT_TRUE(q.observations == 0 && q_all.observations == 1);
+    }
+    printf("max_range_m 10: observed at 5 m, unobserved at 10.5 m ahead and beside\n");
+    l2m_global_map_free(near_map);
   }
 
   /* Second integration, 6 m on and turned: cells in both footprints have two observations. */

@@ -203,7 +203,7 @@ int main(int argc, char** argv) {
       many[k] = many_names[k];
     }
     EXPECT_TRUE(go.resolution_m == 0.15 && go.tile_cells == 256 && go.storage_f32 == 0 &&
-                go.prior_probabilities == NULL && go.log_odds_min < go.log_odds_max);
+                go.prior_probabilities == NULL && go.log_odds_min < go.log_odds_max && go.max_range_m == 0.0);
 
     /* Creation: every pointer, every bad option; *out_map is never written on failure. */
     EXPECT_STATUS(l2m_global_map_create(NULL, 4, NULL, &g), L2M_ERR_NULL_POINTER, "class_names");
@@ -226,6 +226,11 @@ int main(int argc, char** argv) {
     gbad = go;
     gbad.log_odds_min = 4.0f;
     EXPECT_STATUS(l2m_global_map_create(names, 4, &gbad, &g), L2M_ERR_INVALID_ARGUMENT, "log_odds_min");
+    gbad = go;
+    gbad.max_range_m = -1.0;
+    EXPECT_STATUS(l2m_global_map_create(names, 4, &gbad, &g), L2M_ERR_INVALID_ARGUMENT, "max_range_m");
+    gbad.max_range_m = nan("");
+    EXPECT_STATUS(l2m_global_map_create(names, 4, &gbad, &g), L2M_ERR_INVALID_ARGUMENT, "max_range_m");
     gbad = go;
     gbad.prior_probabilities = bad_prior;
     EXPECT_STATUS(l2m_global_map_create(names, 4, &gbad, &g), L2M_ERR_INVALID_ARGUMENT, "prior_probabilities[0]");
