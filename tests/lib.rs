@@ -6,11 +6,16 @@ use lidar2map::points::{read_points, Point, PointFormat};
 use lidar2map::pose::Pose;
 use lidar2map::sweeps::{accumulate_sweeps, Sweep};
 
+/// The repository root.
+pub fn repo_root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
+}
+
 /// The shared data folder beside the repository (`LIDAR2MAP_SHARED_DIR` overrides it).
 pub fn shared_dir() -> PathBuf {
     std::env::var_os("LIDAR2MAP_SHARED_DIR")
         .map(PathBuf::from)
-        .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared"))
+        .unwrap_or_else(|| repo_root().join("../shared"))
 }
 
 /// The nuScenes sample's LIDAR_TOP sweep in the ego frame (its `lidar2ego` from info.json),
@@ -82,4 +87,52 @@ pub fn argmax_agreement(a: &[f32], b: &[f32], classes: usize) -> f64 {
         (0..classes).fold(0, |best, c| if v[c * cells + cell] > v[best * cells + cell] { c } else { best })
     };
     (0..cells).filter(|&c| argmax(a, c) == argmax(b, c)).count() as f64 / cells as f64
+}
+
+/// What [`check_generated_file`] did.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Drift {
+    /// The checked-in file equals the generated text.
+    UpToDate,
+    /// `bless_var` was set: the checked-in file was rewritten with the generated text.
+    Blessed,
+}
+
+/// The drift check of a checked-in generated file (the C header, the imported model): the
+/// file at `checked_in` (repository-relative) must equal `generated`. With the environment
+/// variable `bless_var` set, the file is rewritten instead. On a mismatch it panics with the
+/// first differing line, keeps the generated text in the temporary directory, and names
+/// `rerun` (the command that regenerates the file with `bless_var` set).
+pub fn check_generated_file(checked_in: &str, generated: &str, bless_var: &str, rerun: &str) -> Drift {
+    let path = repo_root().join(checked_in);
+    if std::env::var_os(bless_var).is_some() {
+        std::fs::write(&path, generated).unwrap_or_else(|e| panic!("writing {}: {e}", path.display()));
+        println!("rewrote {checked_in}");
+        return Drift::Blessed;
+    }
+    let found = std::fs::read_to_string(&path).unwrap_or_default();
+    if found == generated {
+        return Drift::UpToDate;
+    }
+    let file_name = path.file_name().and_then(|n| n.to_str()).unwrap_or("generated");
+    let kept = std::env::temp_dir().join(format!("lidar2map.generated.{file_name}"));
+    let kept = std::fs::write(&kept, generated)
+        .map(|()| kept.display().to_string())
+        .unwrap_or_else(|_| "(not kept)".into());
+    let first_diff = found
+        .lines()
+        .zip(generated.lines())
+        .enumerate()
+        .find(|(_, (a, b))| a != b)
+        .map(|(i, (a, b))| {
+            format!("first difference at line {}:\n  checked in: {a}\n  generated:  {b}", i + 1)
+        })
+        .unwrap_or_else(|| {
+            format!("lengths differ: {} vs {} lines", found.lines().count(), generated.lines().count())
+        });
+    panic!(
+        "{checked_in} is out of date with the code that generates it ({first_diff}).\n\
+         The generated text is at {kept}; `diff -u {checked_in} {kept}` shows all changes.\n\
+         To update it: {bless_var}=1 {rerun}"
+    );
 }

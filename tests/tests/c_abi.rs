@@ -14,20 +14,11 @@ use lidar2map::pose::Pose;
 use lidar2map::sweeps::{accumulate_sweeps, Sweep};
 use lidar2map_export::model::{StudentConfig, StudentWidths};
 use lidar2map_export::onnx::export_untrained;
+use lidar2map_tests::{repo_root, shared_dir};
 
 const WARNINGS: [&str; 4] = ["-Wall", "-Wextra", "-Werror", "-pedantic"];
 /// System libraries a Rust static library needs on Linux.
 const STATIC_SYSTEM_LIBS: [&str; 3] = ["-lpthread", "-ldl", "-lm"];
-
-fn repo_root() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
-}
-
-fn shared_dir() -> PathBuf {
-    std::env::var_os("LIDAR2MAP_SHARED_DIR")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| repo_root().join("../shared"))
-}
 
 /// `target/release`, found from this test binary (`target/release/deps/c_abi-*`).
 fn release_dir() -> PathBuf {

@@ -32,7 +32,10 @@ use lidar2map_export::burn::prelude::Device;
 use lidar2map_export::burn::tensor::{Bytes, DType, Int, Tensor, TensorData};
 use lidar2map_export::model::{Student, StudentConfig};
 use lidar2map_export::onnx::{export_untrained, untrained_student};
-use lidar2map_tests::{argmax_agreement, max_abs_diff, nuscenes_points_in_ego, synthetic_points_in_ego};
+use lidar2map_tests::{
+    argmax_agreement, check_generated_file, max_abs_diff, nuscenes_points_in_ego, synthetic_points_in_ego,
+    Drift,
+};
 use onnx_ir::{Message, ModelProto};
 
 /// The model burn-onnx 0.22.0 generates from the `cpu_small` student's FP32 export (checked in,
@@ -49,8 +52,8 @@ mod student_import {
 const SEED: u64 = 11;
 /// Environment variable that makes the test rewrite the checked-in model source.
 const BLESS_VAR: &str = "L2M_BLESS_ROUNDTRIP";
-/// The checked-in generated source, relative to this crate.
-const CHECKED_IN: &str = "roundtrip/student_import.rs";
+/// The checked-in generated source, relative to the repository.
+const CHECKED_IN: &str = "tests/roundtrip/student_import.rs";
 /// Name the temporary ONNX path is replaced by in the generated source's first line.
 const NORMALISED_INPUT: &str = "\"student.fp32.onnx\"";
 /// Prepended to the generated source in the checked-in file.
@@ -85,46 +88,6 @@ fn import_with_model_gen(onnx: &Path, out_dir: &Path) -> (String, Vec<u8>) {
     // The only run-dependent text is the input path in the top comment.
     let source = source.replace(&format!("{onnx:?}"), NORMALISED_INPUT);
     (format!("{HEADER}{source}"), weights)
-}
-
-/// Compares `generated` with the checked-in source (or rewrites it when blessing). Returns
-/// false when the file was rewritten, so the compiled model is stale.
-fn check_drift(generated: &str) -> bool {
-    let checked_in_path = Path::new(env!("CARGO_MANIFEST_DIR")).join(CHECKED_IN);
-    if std::env::var_os(BLESS_VAR).is_some() {
-        std::fs::write(&checked_in_path, generated)
-            .unwrap_or_else(|e| panic!("writing {}: {e}", checked_in_path.display()));
-        println!("rewrote {}; rebuild and rerun without {BLESS_VAR}", checked_in_path.display());
-        return false;
-    }
-    let checked_in = std::fs::read_to_string(&checked_in_path).unwrap_or_default();
-    if checked_in != generated {
-        let kept = std::env::temp_dir().join("lidar2map.student_import.generated.rs");
-        let kept = std::fs::write(&kept, generated)
-            .map(|()| kept.display().to_string())
-            .unwrap_or_else(|_| "(not kept)".into());
-        let first_diff = checked_in
-            .lines()
-            .zip(generated.lines())
-            .enumerate()
-            .find(|(_, (a, b))| a != b)
-            .map(|(i, (a, b))| {
-                format!("first difference at line {}:\n  checked in: {a}\n  generated:  {b}", i + 1)
-            })
-            .unwrap_or_else(|| {
-                format!(
-                    "lengths differ: {} vs {} lines",
-                    checked_in.lines().count(),
-                    generated.lines().count()
-                )
-            });
-        panic!(
-            "tests/{CHECKED_IN} is out of date with the export or burn-onnx ({first_diff}).\n\
-             The generated source is at {kept}; `diff -u tests/{CHECKED_IN} {kept}` shows all changes.\n\
-             To update it: {BLESS_VAR}=1 cargo test --release -p lidar2map-tests --test onnx_roundtrip"
-        );
-    }
-    true
 }
 
 /// The imported model's logits on `p`, row-major `[classes, rows, cols]`.
@@ -177,7 +140,9 @@ fn exported_fp32_imports_back_into_burn_and_reproduces_the_outputs() {
         source.lines().count(),
         weights.len()
     );
-    if !check_drift(&source) {
+    let rerun = "cargo test --release -p lidar2map-tests --test onnx_roundtrip";
+    if check_generated_file(CHECKED_IN, &source, BLESS_VAR, rerun) == Drift::Blessed {
+        println!("the compiled model is stale: rebuild and rerun without {BLESS_VAR}");
         return;
     }
 
