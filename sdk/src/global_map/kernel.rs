@@ -105,6 +105,15 @@ pub(crate) fn fuse_tile(
     tile_cells: usize,
 ) {
     #[cfg(target_arch = "x86_64")]
+    if let Some(width) = super::kernel_avx2::detect() {
+        // SAFETY: the CPU supports `width`, as detected.
+        if unsafe {
+            super::kernel_avx2::fuse_tile_4(width, plan, tile_plan, interleaved, update, tile, tile_cells)
+        } {
+            return;
+        }
+    }
+    #[cfg(target_arch = "x86_64")]
     if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
         // SAFETY: the CPU supports AVX2 and FMA, checked just above.
         unsafe { fuse_tile_avx2(plan, tile_plan, interleaved, update, tile, tile_cells) };
@@ -319,6 +328,8 @@ fn clamp01(d: f32) -> f32 {
 #[cfg(test)]
 mod tests {
     use super::super::config::Storage;
+    #[cfg(target_arch = "x86_64")]
+    use super::super::kernel_avx2::{fuse_tile_4 as fuse_4, Width};
     use super::super::test_support::drive_frame;
     use super::super::tile::{LogOdds, TileShape};
     use super::*;
@@ -331,8 +342,8 @@ mod tests {
         }
     }
 
-    /// Every specialisation (CPU features, constant or any class count) and the interleaving
-    /// agree with each other.
+    /// Every specialisation (CPU features, the four-class intrinsics kernel, constant or any
+    /// class count) and the interleaving agree with each other.
     #[test]
     fn all_specialisations_agree() {
         let grid = GridSpec::MAP_SETTING;
@@ -364,6 +375,33 @@ mod tests {
                 let mut tile = Tile::new(&shape, &prior);
                 fuse_tile_portable(&plan, tile_plan, &interleaved, &update, &mut tile, 64);
                 runs.push(tile);
+                #[cfg(target_arch = "x86_64")]
+                {
+                    let mut by_width = Vec::new();
+                    for width in [Width::Avx2, Width::Avx512] {
+                        if super::super::kernel_avx2::detect()
+                            .is_some_and(|best| best == Width::Avx512 || width == best)
+                        {
+                            let mut tile = Tile::new(&shape, &prior);
+                            // SAFETY: the CPU supports `width`, checked just above.
+                            let done = unsafe {
+                                fuse_4(width, &plan, tile_plan, &interleaved, &update, &mut tile, 64)
+                            };
+                            assert!(done);
+                            by_width.push(tile);
+                        }
+                    }
+                    // Both widths give the same bits.
+                    assert!(by_width.windows(2).all(|w| w[0] == w[1]));
+                    runs.extend(by_width);
+                }
+                #[cfg(target_arch = "x86_64")]
+                if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
+                    let mut tile = Tile::new(&shape, &prior);
+                    // SAFETY: the CPU supports AVX2 and FMA, checked just above.
+                    unsafe { fuse_tile_avx2(&plan, tile_plan, &interleaved, &update, &mut tile, 64) };
+                    runs.push(tile);
+                }
                 let mut tile = Tile::new(&shape, &prior);
                 fuse_tile_body::<0>(4, false, &plan, tile_plan, &interleaved, &update, &mut tile, 64);
                 runs.push(tile);

@@ -30,6 +30,8 @@
 mod config;
 mod fusion;
 mod kernel;
+#[cfg(target_arch = "x86_64")]
+mod kernel_avx2;
 mod lru;
 mod query;
 #[cfg(feature = "render")]
