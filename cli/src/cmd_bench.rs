@@ -1,5 +1,6 @@
 //! `lidar2map bench`: frames per second of a model against the paper's 35 FPS, where the time
-//! goes (read, pillarize, run, softmax / argmax), model GFLOPs and achieved GFLOP/s, the SDK's
+//! goes (read, pillarize, run, softmax / argmax; then the warp + fuse of each local map into a
+//! global map, reported beside the frame), model GFLOPs and achieved GFLOP/s, the SDK's
 //! overhead over a bare ONNX Runtime `Session::run` on the same input, peak memory and the
 //! machine.
 //!
@@ -18,11 +19,13 @@ use std::time::{Duration, Instant};
 use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
 use lidar2map::engine::{runtime, Engine, Provider};
+use lidar2map::global_map::{GlobalMap, GlobalMapConfig};
 use lidar2map::model_meta::{
     ModelMeta, Precision, INPUT_POINT_CELL_INDEX, INPUT_POINT_FEATURES, POINT_FEATURES,
 };
 use lidar2map::pillars::Pillars;
 use lidar2map::points::{read_points, Point, PointFormat};
+use lidar2map::pose::Pose;
 use lidar2map::{Error, Result};
 use lidar2map_export::model::macs::student_cost;
 use lidar2map_export::model::StudentConfig;
@@ -79,6 +82,9 @@ struct StageMedians {
     pillarize: f64,
     run: f64,
     softmax_argmax: f64,
+    /// `GlobalMap::integrate` of the frame's local map (f16 tiles, a pose 5 m further each
+    /// frame, as at 10 m/s and 2 Hz keyframes); not part of `frame`.
+    warp_fuse: f64,
     /// Read (when a file is given) + pillarize + run + softmax / argmax, per frame.
     frame: f64,
     /// The same without the read: what `Engine::infer_points` costs.
@@ -122,7 +128,9 @@ pub fn run(args: &BenchArgs) -> Result<()> {
     if args.json {
         bar.set_draw_target(indicatif::ProgressDrawTarget::hidden());
     }
-    let mut samples: Vec<[f64; 6]> = Vec::with_capacity(args.frames);
+    let mut global_map =
+        GlobalMap::new(GlobalMapConfig::new(meta.classes.clone(), f64::from(meta.grid.resolution_m)))?;
+    let mut samples: Vec<[f64; 7]> = Vec::with_capacity(args.frames);
     let mut points_fed = 0usize;
     let mut points_given = 0usize;
     for i in 0..total {
@@ -137,8 +145,12 @@ pub fn run(args: &BenchArgs) -> Result<()> {
             _ => &synthetic,
         };
         let read = t0.elapsed();
-        let (_map, timings) = engine.infer_points(points)?;
+        let (map, timings) = engine.infer_points(points)?;
         let frame = t0.elapsed();
+        let pose = Pose::from_xy_yaw(5.0 * i as f64, 0.0, 0.0);
+        let t1 = Instant::now();
+        global_map.integrate((&map).into(), &pose)?;
+        let warp_fuse = t1.elapsed();
         // The bare run on the same input, pillarized outside the timed region.
         let kept = &points[..points.len().min(meta.sweeps.max_points as usize)];
         let pillars = lidar2map::pillars::pillarize(kept, &meta.grid)?;
@@ -157,6 +169,7 @@ pub fn run(args: &BenchArgs) -> Result<()> {
                 timings.softmax_argmax.as_secs_f64(),
                 frame.as_secs_f64(),
                 bare_s,
+                warp_fuse.as_secs_f64(),
             ]);
         }
         bar.inc(1);
@@ -172,6 +185,7 @@ pub fn run(args: &BenchArgs) -> Result<()> {
         frame: column(4),
         infer: median(samples.iter().map(|s| s[1] + s[2] + s[3]).collect()),
         bare_run: column(5),
+        warp_fuse: column(6),
     };
     // `train_config` is a student configuration (untrained exports) or a whole training
     // configuration whose `student` field is one (`export --run`).
@@ -415,6 +429,7 @@ impl Report<'_> {
                 "run": s.run,
                 "softmax_argmax": s.softmax_argmax,
                 "frame": s.frame,
+                "warp_fuse": s.warp_fuse,
                 "infer": s.infer,
                 "bare_session_run": (s.bare_run > 0.0).then_some(s.bare_run),
             },
@@ -478,6 +493,10 @@ impl Report<'_> {
         if s.bare_run > 0.0 {
             println!("  bare run       {}   (Session::run alone, same input)", ms(s.bare_run));
         }
+        println!(
+            "  warp + fuse    {}   (into a global map, f16; after the frame, not in it)",
+            ms(s.warp_fuse)
+        );
         match self.sdk_overhead() {
             Some(r) => println!("SDK overhead     {r:.3} x   (pillarize + run + softmax/argmax ÷ bare run)"),
             None => println!("SDK overhead     not measured (--no-bare)"),
