@@ -31,14 +31,25 @@ pub(crate) fn madd(fma: bool, a: f32, b: f32, c: f32) -> f32 {
     }
 }
 
+/// The bits of an f32's mantissa.
+pub(crate) const MANTISSA_BITS: u32 = 0x007f_ffff;
+
+/// The exponent bits of 1.0: or-ed with a mantissa, a value in [1, 2).
+pub(crate) const ONE_EXPONENT_BITS: u32 = 0x3f80_0000;
+
+/// The odd series of `ln(m) = 2 atanh(z)` in `z^2`, highest power first: `ln(m) = z (c0 z^6 +
+/// c1 z^4 + c2 z^2 + c3)`. Shared by [`fast_ln`] and the vector kernels that mirror it bit
+/// for bit.
+pub(crate) const LN_SERIES: [f32; 4] = [2.0 / 7.0, 2.0 / 5.0, 2.0 / 3.0, 2.0];
+
 /// `ln(x)` for positive normal f32, accurate to about 1e-7 absolute; branch-free, so loops
 /// over slices vectorise.
 #[inline(always)]
 pub(crate) fn fast_ln(x: f32, fma: bool) -> f32 {
     let bits = x.to_bits();
     let exponent = ((bits >> 23) & 0xff) as i32 - 127;
-    let mantissa = f32::from_bits((bits & 0x007f_ffff) | 0x3f80_0000); // [1, 2)
-                                                                       // Move the mantissa into [sqrt(1/2), sqrt(2)) so the series below converges fast.
+    let mantissa = f32::from_bits((bits & MANTISSA_BITS) | ONE_EXPONENT_BITS); // [1, 2)
+                                                                               // Move the mantissa into [sqrt(1/2), sqrt(2)) so the series below converges fast.
     let big = mantissa > std::f32::consts::SQRT_2;
     let m = if big { mantissa * 0.5 } else { mantissa };
     let e = if big { exponent + 1 } else { exponent } as f32;
@@ -46,9 +57,10 @@ pub(crate) fn fast_ln(x: f32, fma: bool) -> f32 {
     // (the first term left out, 2 z^9 / 9, is below 3e-8).
     let z = (m - 1.0) / (m + 1.0);
     let z2 = z * z;
-    let s = madd(fma, z2, 2.0 / 7.0, 2.0 / 5.0);
-    let s = madd(fma, z2, s, 2.0 / 3.0);
-    let s = madd(fma, z2, s, 2.0);
+    let [c0, c1, c2, c3] = LN_SERIES;
+    let s = madd(fma, z2, c0, c1);
+    let s = madd(fma, z2, s, c2);
+    let s = madd(fma, z2, s, c3);
     madd(fma, e, std::f32::consts::LN_2, z * s)
 }
 

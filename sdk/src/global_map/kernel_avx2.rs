@@ -15,6 +15,7 @@ use std::arch::x86_64::*;
 use super::fusion::{Update, PROBABILITY_EPS};
 use super::tile::{LogOdds, Tile};
 use super::warp::{RowSpan, TilePlan, WarpPlan};
+use crate::fast_math::{LN_SERIES, MANTISSA_BITS, ONE_EXPONENT_BITS};
 
 /// The class count this kernel is written for.
 const CLASSES: usize = 4;
@@ -90,8 +91,8 @@ pub(crate) unsafe fn fuse_tile_4(
         let c = &constants;
         // SAFETY (all arms): the CPU supports `width`; the slices hold exactly `len` cells;
         // `interleaved` holds `rows x cols x 4` values, checked above.
-        match (&mut tile.log_odds, width) {
-            (LogOdds::F32(v), width) => {
+        match &mut tile.log_odds {
+            LogOdds::F32(v) => {
                 let Some(l) = v.get_mut(range) else { continue };
                 let at = l.as_mut_ptr().cast();
                 match width {
@@ -99,7 +100,7 @@ pub(crate) unsafe fn fuse_tile_4(
                     Width::Avx512 => unsafe { fuse_span_avx512::<F32Cells>(c, span, interleaved, at, len) },
                 }
             }
-            (LogOdds::F16(v), width) => {
+            LogOdds::F16(v) => {
                 let Some(l) = v.get_mut(range) else { continue };
                 let at = l.as_mut_ptr().cast();
                 match width {
@@ -482,8 +483,8 @@ fn ln(x: __m256) -> __m256 {
         _mm256_set1_epi32(127),
     );
     let mantissa = _mm256_castsi256_ps(_mm256_or_si256(
-        _mm256_and_si256(bits, _mm256_set1_epi32(0x007f_ffff)),
-        _mm256_set1_epi32(0x3f80_0000),
+        _mm256_and_si256(bits, _mm256_set1_epi32(MANTISSA_BITS as i32)),
+        _mm256_set1_epi32(ONE_EXPONENT_BITS as i32),
     ));
     let big = _mm256_cmp_ps::<_CMP_GT_OQ>(mantissa, _mm256_set1_ps(std::f32::consts::SQRT_2));
     let m = _mm256_blendv_ps(mantissa, _mm256_mul_ps(mantissa, _mm256_set1_ps(0.5)), big);
@@ -492,9 +493,10 @@ fn ln(x: __m256) -> __m256 {
     let one = _mm256_set1_ps(1.0);
     let z = _mm256_div_ps(_mm256_sub_ps(m, one), _mm256_add_ps(m, one));
     let z2 = _mm256_mul_ps(z, z);
-    let s = _mm256_fmadd_ps(z2, _mm256_set1_ps(2.0 / 7.0), _mm256_set1_ps(2.0 / 5.0));
-    let s = _mm256_fmadd_ps(z2, s, _mm256_set1_ps(2.0 / 3.0));
-    let s = _mm256_fmadd_ps(z2, s, _mm256_set1_ps(2.0));
+    let [c0, c1, c2, c3] = LN_SERIES;
+    let s = _mm256_fmadd_ps(z2, _mm256_set1_ps(c0), _mm256_set1_ps(c1));
+    let s = _mm256_fmadd_ps(z2, s, _mm256_set1_ps(c2));
+    let s = _mm256_fmadd_ps(z2, s, _mm256_set1_ps(c3));
     _mm256_fmadd_ps(e, _mm256_set1_ps(std::f32::consts::LN_2), _mm256_mul_ps(z, s))
 }
 
@@ -508,8 +510,8 @@ fn ln512(x: __m512) -> __m512 {
         _mm512_set1_epi32(127),
     );
     let mantissa = _mm512_castsi512_ps(_mm512_or_si512(
-        _mm512_and_si512(bits, _mm512_set1_epi32(0x007f_ffff)),
-        _mm512_set1_epi32(0x3f80_0000),
+        _mm512_and_si512(bits, _mm512_set1_epi32(MANTISSA_BITS as i32)),
+        _mm512_set1_epi32(ONE_EXPONENT_BITS as i32),
     ));
     let big = _mm512_cmp_ps_mask::<_CMP_GT_OQ>(mantissa, _mm512_set1_ps(std::f32::consts::SQRT_2));
     let m = _mm512_mask_mul_ps(mantissa, big, mantissa, _mm512_set1_ps(0.5));
@@ -517,9 +519,10 @@ fn ln512(x: __m512) -> __m512 {
     let one = _mm512_set1_ps(1.0);
     let z = _mm512_div_ps(_mm512_sub_ps(m, one), _mm512_add_ps(m, one));
     let z2 = _mm512_mul_ps(z, z);
-    let s = _mm512_fmadd_ps(z2, _mm512_set1_ps(2.0 / 7.0), _mm512_set1_ps(2.0 / 5.0));
-    let s = _mm512_fmadd_ps(z2, s, _mm512_set1_ps(2.0 / 3.0));
-    let s = _mm512_fmadd_ps(z2, s, _mm512_set1_ps(2.0));
+    let [c0, c1, c2, c3] = LN_SERIES;
+    let s = _mm512_fmadd_ps(z2, _mm512_set1_ps(c0), _mm512_set1_ps(c1));
+    let s = _mm512_fmadd_ps(z2, s, _mm512_set1_ps(c2));
+    let s = _mm512_fmadd_ps(z2, s, _mm512_set1_ps(c3));
     _mm512_fmadd_ps(e, _mm512_set1_ps(std::f32::consts::LN_2), _mm512_mul_ps(z, s))
 }
 
