@@ -53,12 +53,22 @@
 //! about 0.1 ms of 1.2 ms on the 2-core development machine), and a second core does more
 //! good running the next frame's pillarization beside this frame's inference. Measured in
 //! `benches/benches/pillarize.rs`.
+//!
+//! On CPUs with AVX-512 F the passes in [`avx512`] run instead: sixteen points binned per
+//! step and the kept ones compressed into lists, the accumulation as a pass of its own over
+//! those lists, and each row built in one register and written with one masked store, the
+//! cell indices apart (two interleaved output streams write much slower than one each). They
+//! are bit-identical to the portable passes (tested on every run); the portable passes
+//! compiled for AVX2 serve CPUs without AVX-512.
 
 use crate::error::{Error, Result};
 use crate::fast_math::floor_below_2_pow_23;
 use crate::grid::GridSpec;
 use crate::model_meta::POINT_FEATURES;
 use crate::points::Point;
+
+#[cfg(target_arch = "x86_64")]
+mod avx512;
 
 /// Number of per-point features (columns of [`Pillars::features`]).
 pub const NUM_POINT_FEATURES: usize = 15;
@@ -211,8 +221,38 @@ pub struct Pillarizer {
     /// Kept points of this run (the first `BinCounts::kept` entries are valid).
     kept: Vec<KeptPoint>,
     out: Pillars,
-    /// Run the passes compiled for AVX2 (the CPU has it; off in tests that compare both).
-    use_avx2: bool,
+    /// Which passes run (the best the CPU has; tests compare them).
+    passes: Passes,
+    /// The kept points as the AVX-512 passes list them.
+    #[cfg(target_arch = "x86_64")]
+    kept_lists: avx512::KeptLists,
+}
+
+/// The implementations of the passes, all bit-identical.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Passes {
+    /// The portable passes, compiled for the baseline target.
+    Portable,
+    /// The portable passes compiled for AVX2.
+    Avx2,
+    /// The passes of [`avx512`] (intrinsics).
+    Avx512,
+}
+
+impl Passes {
+    /// The best the CPU runs.
+    fn detect() -> Passes {
+        #[cfg(target_arch = "x86_64")]
+        {
+            if avx512::available() {
+                return Passes::Avx512;
+            }
+            if std::arch::is_x86_feature_detected!("avx2") {
+                return Passes::Avx2;
+            }
+        }
+        Passes::Portable
+    }
 }
 
 impl Pillarizer {
@@ -249,7 +289,9 @@ impl Pillarizer {
             touched: Vec::new(),
             kept: Vec::new(),
             out: Pillars::default(),
-            use_avx2: cpu_has_avx2(),
+            passes: Passes::detect(),
+            #[cfg(target_arch = "x86_64")]
+            kept_lists: avx512::KeptLists::default(),
         })
     }
 
@@ -295,16 +337,55 @@ impl Pillarizer {
         result
     }
 
-    /// [`Self::pillarize_passes`], compiled for AVX2 when the CPU has it (the same arithmetic
-    /// on wider vectors: IEEE results do not depend on the vector width, so the output is
-    /// bit-identical either way; tested).
+    /// The passes the CPU runs best: [`avx512`], or [`Self::pillarize_passes`] compiled for
+    /// AVX2 or the baseline (the same arithmetic on wider vectors: IEEE results do not depend
+    /// on the vector width, so the output is bit-identical in every case; tested).
     fn pillarize(&mut self, points_in_ego: &[Point], out: &mut Pillars) -> Result<()> {
         #[cfg(target_arch = "x86_64")]
-        if self.use_avx2 {
-            // SAFETY: `use_avx2` is set only when the CPU reports AVX2 (`Pillarizer::new`).
-            return unsafe { self.pillarize_avx2(points_in_ego, out) };
+        match self.passes {
+            // SAFETY: `passes` is set from what the CPU reports (`Passes::detect`).
+            Passes::Avx512 => return unsafe { self.pillarize_avx512(points_in_ego, out) },
+            Passes::Avx2 => return unsafe { self.pillarize_avx2(points_in_ego, out) },
+            Passes::Portable => {}
         }
         self.pillarize_passes(points_in_ego, out)
+    }
+
+    /// The passes of [`avx512`]; the counts, errors and output of [`Self::pillarize_passes`].
+    ///
+    /// # Safety
+    /// The CPU must have what [`avx512::available`] checks.
+    #[cfg(target_arch = "x86_64")]
+    unsafe fn pillarize_avx512(&mut self, points_in_ego: &[Point], out: &mut Pillars) -> Result<()> {
+        check_point_count(points_in_ego)?;
+        let lists = &mut self.kept_lists;
+        // SAFETY: the caller's CPU check; at most MAX_POINTS points (checked above).
+        let binned = unsafe { avx512::bin(points_in_ego, &self.binning, lists) };
+        let (pillars, accumulated) =
+            avx512::accumulate(&mut self.cells, &mut self.touched, lists, binned.kept, &self.grid);
+        let counts = BinCounts {
+            kept: binned.kept,
+            pillars,
+            non_finite: binned.non_finite,
+            outside: points_in_ego.len() - binned.kept - binned.non_finite,
+        };
+        self.record_counts(points_in_ego, &counts, out)?;
+        accumulated?;
+        self.finalise_centroids(counts.pillars)?;
+        out.features.resize(counts.kept * NUM_POINT_FEATURES, 0.0);
+        out.cell_index.resize(counts.kept, 0);
+        // SAFETY: the caller's CPU check.
+        unsafe {
+            avx512::write_rows(
+                points_in_ego,
+                &self.cells,
+                &self.kept_lists,
+                counts.kept,
+                &mut out.features,
+                &mut out.cell_index,
+                &self.grid,
+            )
+        }
     }
 
     #[cfg(target_arch = "x86_64")]
@@ -315,13 +396,17 @@ impl Pillarizer {
 
     #[inline(always)]
     fn pillarize_passes(&mut self, points_in_ego: &[Point], out: &mut Pillars) -> Result<()> {
-        if points_in_ego.len() > MAX_POINTS {
-            return Err(Error::InvalidArgument(format!(
-                "pillarize: {} points, at most {MAX_POINTS} supported",
-                points_in_ego.len()
-            )));
-        }
+        check_point_count(points_in_ego)?;
         let counts = self.bin_and_accumulate(points_in_ego);
+        self.record_counts(points_in_ego, &counts, out)?;
+        self.finalise_centroids(counts.pillars)?;
+        out.features.resize(counts.kept * NUM_POINT_FEATURES, 0.0);
+        out.cell_index.resize(counts.kept, 0);
+        self.write_features(points_in_ego, counts.kept, out)
+    }
+
+    /// Copies pass 1's counts into `out`; an error naming them when no point was kept.
+    fn record_counts(&self, points_in_ego: &[Point], counts: &BinCounts, out: &mut Pillars) -> Result<()> {
         out.num_pillars = counts.pillars;
         out.stats.kept = counts.kept;
         out.stats.dropped_non_finite = counts.non_finite;
@@ -341,10 +426,7 @@ impl Pillarizer {
                 grid.z_max_m
             )));
         }
-        self.finalise_centroids(counts.pillars)?;
-        out.features.resize(counts.kept * NUM_POINT_FEATURES, 0.0);
-        out.cell_index.resize(counts.kept, 0);
-        self.write_features(points_in_ego, counts.kept, out)
+        Ok(())
     }
 
     /// Between the passes: turns the sums of each touched cell into its centroid.
@@ -519,16 +601,15 @@ impl Pillarizer {
     }
 }
 
-/// Whether the passes may run compiled for AVX2.
-fn cpu_has_avx2() -> bool {
-    #[cfg(target_arch = "x86_64")]
-    {
-        std::arch::is_x86_feature_detected!("avx2")
+/// An error past [`MAX_POINTS`] points.
+fn check_point_count(points_in_ego: &[Point]) -> Result<()> {
+    if points_in_ego.len() > MAX_POINTS {
+        return Err(Error::InvalidArgument(format!(
+            "pillarize: {} points, at most {MAX_POINTS} supported",
+            points_in_ego.len()
+        )));
     }
-    #[cfg(not(target_arch = "x86_64"))]
-    {
-        false
-    }
+    Ok(())
 }
 
 fn cell_out_of_range(cell: usize, grid: &GridSpec) -> Error {
@@ -780,8 +861,49 @@ mod tests {
         assert_eq!(out, fresh_a);
     }
 
+    /// The passes this CPU runs besides the portable ones.
+    fn vector_passes() -> Vec<Passes> {
+        let mut passes = Vec::new();
+        #[cfg(target_arch = "x86_64")]
+        {
+            if std::arch::is_x86_feature_detected!("avx2") {
+                passes.push(Passes::Avx2);
+            }
+            if avx512::available() {
+                passes.push(Passes::Avx512);
+            }
+        }
+        passes
+    }
+
+    /// Runs `points` through the portable passes and every vector one; all must agree bit for bit.
+    fn assert_all_passes_agree(points: &[Point], g: GridSpec) -> Pillars {
+        let mut baseline = Pillarizer::new(g).unwrap();
+        baseline.passes = Passes::Portable;
+        let expected = baseline.run(points).cloned();
+        let bits = |p: &Pillars| p.features.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+        for passes in vector_passes() {
+            let mut vector = Pillarizer::new(g).unwrap();
+            vector.passes = passes;
+            // Twice: the second run starts from the state the first left.
+            for _ in 0..2 {
+                let got = vector.run(points).cloned();
+                match (&got, &expected) {
+                    (Ok(got), Ok(expected)) => {
+                        assert_eq!(got.cell_index, expected.cell_index, "{passes:?}");
+                        assert_eq!((got.num_pillars, got.stats), (expected.num_pillars, expected.stats));
+                        assert_eq!(bits(got), bits(expected), "{passes:?}");
+                    }
+                    (Err(got), Err(expected)) => assert_eq!(got.to_string(), expected.to_string()),
+                    _ => panic!("{passes:?}: {got:?} against {expected:?}"),
+                }
+            }
+        }
+        expected.unwrap_or_default()
+    }
+
     #[test]
-    fn avx2_and_baseline_passes_are_bit_identical() {
+    fn vector_and_portable_passes_are_bit_identical() {
         let g = GridSpec::MAP_SETTING;
         let mut points = cloud(20_003, 3);
         // Non-finite channels and points outside each bound, spread through the batches.
@@ -794,16 +916,25 @@ mod tests {
                 _ => p.time_lag_s = f32::NEG_INFINITY,
             }
         }
-        let mut baseline = Pillarizer::new(g).unwrap();
-        baseline.use_avx2 = false;
-        let expected = baseline.run(&points).unwrap().clone();
+        let expected = assert_all_passes_agree(&points, g);
         assert!(expected.stats.dropped_non_finite > 0 && expected.stats.dropped_outside_grid > 0);
-        let mut dispatched = Pillarizer::new(g).unwrap();
-        let got = dispatched.run(&points).unwrap();
-        assert_eq!(got.cell_index, expected.cell_index);
-        assert_eq!((got.num_pillars, got.stats), (expected.num_pillars, expected.stats));
-        let bits = |p: &Pillars| p.features.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
-        assert_eq!(bits(got), bits(&expected));
+        // Every tail length, and clouds where nothing is kept.
+        for n in 0..40 {
+            assert_all_passes_agree(&points[..n], g);
+        }
+        assert_all_passes_agree(&[pt(f32::NAN, 0.0, 0.0); 17], g);
+        // Cell edges, bounds and a dense sweep (the binning test's points), on a small grid too.
+        let edges: Vec<Point> = (0..4000)
+            .map(|i| {
+                let x = g.x_min_m + (i % 401) as f32 * g.resolution_m;
+                let y = g.y_min_m + (i % 201) as f32 * g.resolution_m;
+                let nudge = |v: f32| f32::from_bits((v.to_bits() as i32 + (i % 3) - 1) as u32);
+                pt(nudge(x), nudge(y), g.z_min_m + (i % 7) as f32)
+            })
+            .collect();
+        let on_edges = assert_all_passes_agree(&edges, g);
+        assert!(on_edges.stats.kept > 1000 && on_edges.stats.dropped_outside_grid > 0);
+        assert_all_passes_agree(&cloud(5000, 4), small_grid());
     }
 
     #[test]
