@@ -361,8 +361,9 @@ impl Pillarizer {
         let lists = &mut self.kept_lists;
         // SAFETY: the caller's CPU check; at most MAX_POINTS points (checked above).
         let binned = unsafe { avx512::bin(points_in_ego, &self.binning, lists) };
+        // SAFETY: the caller's CPU check; `lists` from `bin` with `binned.kept` points.
         let (pillars, accumulated) =
-            avx512::accumulate(&mut self.cells, &mut self.touched, lists, binned.kept, &self.grid);
+            unsafe { avx512::accumulate(&mut self.cells, &mut self.touched, lists, binned.kept, &self.grid) };
         let counts = BinCounts {
             kept: binned.kept,
             pillars,

@@ -9,7 +9,8 @@
 //!    *compresses* the kept ones into three lists: input index, cell, and the offset from the
 //!    cell centre as a 16-byte record `[dx, dy, dz, 1]`.
 //! 2. [`accumulate`] adds each record to its cell, in input order (one 4-lane addition), and
-//!    lists the cells as they first appear. Dropped points never touch an accumulator.
+//!    then lists the cells in the order they first appear. Dropped points never touch an
+//!    accumulator.
 //! 3. [`write_rows`] builds each kept point's 15 columns in one 512-bit register from the point
 //!    and its cell's `[centroid, count, centre]` (two permutes and a subtraction) and stores
 //!    them with one masked store.
@@ -51,6 +52,8 @@ pub(super) struct KeptLists {
     src: Vec<u32>,
     cell: Vec<u32>,
     delta: Vec<Delta>,
+    /// 1 where the point is its cell's first, set by [`accumulate`].
+    first_in_cell: Vec<u8>,
 }
 
 /// What [`bin`] counted.
@@ -78,6 +81,7 @@ pub(super) unsafe fn bin(points_in_ego: &[Point], b: &Binning, lists: &mut KeptL
         lists.src.resize(room, 0);
         lists.cell.resize(room, 0);
         lists.delta.resize(room, Delta::default());
+        lists.first_in_cell.resize(room, 0);
     }
     let lane = _mm512_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15);
     let stride = _mm512_mullo_epi32(lane, _mm512_set1_epi32(POINT_STRIDE));
@@ -282,40 +286,61 @@ fn transpose_records(a: __m512, b: __m512, c: __m512, d: __m512) -> [__m512; 4] 
     ]
 }
 
-/// Pass 2: adds the first `kept` records to their cells in input order and lists each cell
-/// in `touched` when its first point arrives. Returns the number of cells listed (also when
-/// it fails: those cells must be reset).
-pub(super) fn accumulate(
+/// Pass 2: adds the first `kept` records to their cells in input order, then lists in
+/// `touched` each cell at its first point. Returns the number of cells listed (also when it
+/// fails: those cells must be reset).
+///
+/// The cells are listed after the additions, from per-point flags: storing to
+/// `touched[pillars]` inside the loop, at an address that depends on the count just loaded,
+/// made the loop twice as slow.
+///
+/// # Safety
+/// The CPU must have AVX-512 F and POPCNT ([`available`]); `lists` must come from [`bin`]
+/// with at least `kept` points.
+#[target_feature(enable = "avx512f,popcnt")]
+pub(super) unsafe fn accumulate(
     cells: &mut [CellAccumulator],
     touched: &mut Vec<u32>,
-    lists: &KeptLists,
+    lists: &mut KeptLists,
     kept: usize,
     grid: &GridSpec,
 ) -> (usize, Result<()>) {
-    if touched.len() < kept {
-        touched.resize(kept, 0);
+    let KeptLists { cell, delta, first_in_cell, .. } = lists;
+    let room = kept + LANES;
+    if cell.len() < room || delta.len() < room || first_in_cell.len() < room {
+        return (0, Err(Error::Internal(format!("{kept} kept points, {} listed", cell.len()))));
     }
-    // Slices, not the vectors: a store to a cell could alias a vector's header otherwise.
-    let touched = touched.as_mut_slice();
-    let (Some(cell_list), Some(delta_list)) = (lists.cell.get(..kept), lists.delta.get(..kept)) else {
-        return (0, Err(Error::Internal(format!("{kept} kept points, {} listed", lists.cell.len()))));
-    };
-    let mut pillars = 0usize;
     let mut bad_cell = None;
-    for (&cell, delta) in cell_list.iter().zip(delta_list) {
+    let points = cell.iter().zip(delta.iter()).zip(first_in_cell.iter_mut()).take(kept);
+    for ((&cell, delta), first) in points {
         let Some(acc) = cells.get_mut(cell as usize) else {
             bad_cell = Some(cell as usize);
+            *first = 0;
             continue;
         };
         let [x, y, z, n] = acc.sums;
         let [dx, dy, dz, one] = delta.0;
         acc.sums = [x + dx, y + dy, z + dz, n + one];
-        // Written for every point, counted for the first of its cell (`pillars` is at most
-        // the number of points before this one, so the slot exists).
-        if let Some(slot) = touched.get_mut(pillars) {
-            *slot = cell;
+        *first = (n == 0.0) as u8;
+    }
+    if touched.len() < room {
+        touched.resize(room, 0);
+    }
+    let (cell, first_in_cell, touched) = (cell.as_ptr(), first_in_cell.as_ptr(), touched.as_mut_ptr());
+    let mut pillars = 0usize;
+    let mut i = 0usize;
+    while i < kept {
+        let valid: __mmask16 = if kept - i >= LANES { 0xFFFF } else { (1u16 << (kept - i)) - 1 };
+        // SAFETY: the lists have `kept + LANES` slots (checked above), `touched` too, and
+        // `pillars <= i`.
+        unsafe {
+            let flags = _mm512_cvtepu8_epi32(_mm_loadu_si128(first_in_cell.add(i) as *const __m128i));
+            let first = _mm512_mask_test_epi32_mask(valid, flags, flags);
+            let cells = _mm512_loadu_si512(cell.add(i) as *const _);
+            _mm512_storeu_si512(touched.add(pillars) as *mut _, _mm512_maskz_compress_epi32(first, cells));
+            pillars += first.count_ones() as usize;
         }
-        pillars += (n == 0.0) as usize;
+        i += LANES;
     }
     (pillars, bad_cell.map_or(Ok(()), |cell| Err(cell_out_of_range(cell, grid))))
 }
