@@ -19,6 +19,8 @@ pub mod points;
 pub mod pose;
 #[cfg(feature = "render")]
 pub mod render;
+#[cfg(target_arch = "x86_64")]
+mod simd512;
 pub mod sweeps;
 
 pub use error::{Error, ErrorCode, Result};

@@ -15,6 +15,12 @@ use crate::fast_math::floor_below_2_pow_23;
 /// cell's classes are adjacent for the sampler.
 pub(crate) fn interleave_classes(probabilities: &[f32], classes: usize, out: &mut Vec<f32>) {
     #[cfg(target_arch = "x86_64")]
+    if classes == 4 && super::kernel_avx2::detect() == Some(super::kernel_avx2::Width::Avx512) {
+        // SAFETY: the CPU supports AVX-512 F, checked just above.
+        unsafe { super::kernel_avx2::interleave_4_avx512(probabilities, out) };
+        return;
+    }
+    #[cfg(target_arch = "x86_64")]
     if std::is_x86_feature_detected!("avx2") {
         // SAFETY: the CPU supports AVX2, checked just above.
         unsafe { interleave_avx2(probabilities, classes, out) };
@@ -339,6 +345,25 @@ mod tests {
         match &tile.log_odds {
             LogOdds::F32(v) => v.clone(),
             LogOdds::F16(v) => v.iter().map(|h| h.to_f32()).collect(),
+        }
+    }
+
+    /// The dispatched interleaving (AVX-512 for four classes where the CPU has it) equals the
+    /// portable one for every tail length and class count.
+    #[test]
+    fn interleavings_agree_on_every_tail() {
+        for classes in 1..=5 {
+            for cells in (0..40).chain([80_000 + 13]) {
+                let p: Vec<f32> = (0..cells * classes).map(|i| i as f32 * 0.5).collect();
+                let (mut dispatched, mut portable) = (vec![7.0; 3], Vec::new());
+                interleave_classes(&p, classes, &mut dispatched);
+                interleave_portable(&p, classes, &mut portable);
+                assert_eq!(dispatched, portable, "{classes} classes, {cells} cells");
+                assert_eq!(dispatched.len(), cells * classes);
+                if let Some(last) = cells.checked_sub(1) {
+                    assert_eq!(dispatched[last * classes + classes - 1], p[(classes - 1) * cells + last]);
+                }
+            }
         }
     }
 

@@ -16,6 +16,7 @@ use super::fusion::{Update, PROBABILITY_EPS};
 use super::tile::{LogOdds, Tile};
 use super::warp::{RowSpan, TilePlan, WarpPlan};
 use crate::fast_math::{LN_SERIES, MANTISSA_BITS, ONE_EXPONENT_BITS};
+use crate::simd512::transpose_4x16;
 
 /// The class count this kernel is written for.
 const CLASSES: usize = 4;
@@ -533,6 +534,54 @@ fn logit512(p: __m512) -> __m512 {
     let p = _mm512_max_ps(p, _mm512_set1_ps(PROBABILITY_EPS));
     let p = _mm512_min_ps(p, _mm512_set1_ps(1.0 - PROBABILITY_EPS));
     ln512(_mm512_div_ps(p, _mm512_sub_ps(_mm512_set1_ps(1.0), p)))
+}
+
+/// [`super::kernel::interleave_classes`] for four classes on 512-bit vectors: sixteen cells
+/// per step, one 4 x 16 transpose in registers.
+///
+/// # Safety
+/// The CPU must have AVX-512 F.
+#[target_feature(enable = "avx512f")]
+pub(crate) unsafe fn interleave_4_avx512(probabilities: &[f32], out: &mut Vec<f32>) {
+    const CELLS: usize = 16;
+    let cells = probabilities.len() / 4;
+    // Every value is overwritten below: only a size change needs the buffer rebuilt.
+    if out.len() != cells * 4 {
+        out.clear();
+        out.resize(cells * 4, 0.0);
+    }
+    let (p0, rest) = probabilities.split_at(cells);
+    let (p1, rest) = rest.split_at(cells);
+    let (p2, p3) = rest.split_at(cells);
+    let planes = p0
+        .chunks_exact(CELLS)
+        .zip(p1.chunks_exact(CELLS))
+        .zip(p2.chunks_exact(CELLS).zip(p3.chunks_exact(CELLS)));
+    for (dst, ((a, b), (c, d))) in out.chunks_exact_mut(4 * CELLS).zip(planes) {
+        // SAFETY: each source chunk holds 16 values and `dst` 64.
+        unsafe {
+            let [r0, r1, r2, r3] = transpose_4x16(
+                _mm512_loadu_ps(a.as_ptr()),
+                _mm512_loadu_ps(b.as_ptr()),
+                _mm512_loadu_ps(c.as_ptr()),
+                _mm512_loadu_ps(d.as_ptr()),
+            );
+            let at = dst.as_mut_ptr();
+            _mm512_storeu_ps(at, r0);
+            _mm512_storeu_ps(at.add(CELLS), r1);
+            _mm512_storeu_ps(at.add(2 * CELLS), r2);
+            _mm512_storeu_ps(at.add(3 * CELLS), r3);
+        }
+    }
+    for cell in cells / CELLS * CELLS..cells {
+        for class in 0..4 {
+            if let (Some(dst), Some(&p)) =
+                (out.get_mut(cell * 4 + class), probabilities.get(class * cells + cell))
+            {
+                *dst = p;
+            }
+        }
+    }
 }
 
 #[cfg(test)]

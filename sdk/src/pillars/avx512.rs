@@ -22,6 +22,7 @@ use super::{cell_out_of_range, Binning, CellAccumulator, NUM_POINT_FEATURES};
 use crate::error::{Error, Result};
 use crate::grid::GridSpec;
 use crate::points::Point;
+use crate::simd512::transpose_4x16;
 
 /// Points binned together (one 512-bit vector of f32).
 const LANES: usize = 16;
@@ -151,7 +152,7 @@ pub(super) unsafe fn bin(points_in_ego: &[Point], b: &Binning, lists: &mut KeptL
         let dy = _mm512_sub_ps(y, cell_centre(row, y_min, resolution));
         let dz = _mm512_sub_ps(z, z_centre);
         let src = _mm512_add_epi32(_mm512_set1_epi32(first as i32), lane);
-        let records = transpose_records(
+        let records = transpose_4x16(
             _mm512_maskz_compress_ps(keep, dx),
             _mm512_maskz_compress_ps(keep, dy),
             _mm512_maskz_compress_ps(keep, dz),
@@ -257,33 +258,6 @@ unsafe fn load_finite_batch(p: *const f32, strided: &[Strided; 3]) -> Option<[__
 fn cell_centre(index: __m512i, min: __m512, resolution: __m512) -> __m512 {
     let index_f = _mm512_cvtepu32_ps(index);
     _mm512_add_ps(min, _mm512_mul_ps(_mm512_add_ps(index_f, _mm512_set1_ps(0.5)), resolution))
-}
-
-/// Sixteen `[a, b, c, d]` records from four vectors of sixteen: record `j` of the result is
-/// lanes `4j .. 4j + 4` of the four returned vectors, in order.
-#[inline]
-#[target_feature(enable = "avx512f")]
-fn transpose_records(a: __m512, b: __m512, c: __m512, d: __m512) -> [__m512; 4] {
-    // Per 128-bit block q, records 4q + k for k = 0..4 end up in r_k's block q.
-    let ab_lo = _mm512_unpacklo_ps(a, b);
-    let ab_hi = _mm512_unpackhi_ps(a, b);
-    let cd_lo = _mm512_unpacklo_ps(c, d);
-    let cd_hi = _mm512_unpackhi_ps(c, d);
-    let r0 = _mm512_shuffle_ps::<0x44>(ab_lo, cd_lo);
-    let r1 = _mm512_shuffle_ps::<0xEE>(ab_lo, cd_lo);
-    let r2 = _mm512_shuffle_ps::<0x44>(ab_hi, cd_hi);
-    let r3 = _mm512_shuffle_ps::<0xEE>(ab_hi, cd_hi);
-    // Then a 4 x 4 transpose of the blocks.
-    let s0 = _mm512_shuffle_f32x4::<0x44>(r0, r1);
-    let s1 = _mm512_shuffle_f32x4::<0x44>(r2, r3);
-    let s2 = _mm512_shuffle_f32x4::<0xEE>(r0, r1);
-    let s3 = _mm512_shuffle_f32x4::<0xEE>(r2, r3);
-    [
-        _mm512_shuffle_f32x4::<0x88>(s0, s1),
-        _mm512_shuffle_f32x4::<0xDD>(s0, s1),
-        _mm512_shuffle_f32x4::<0x88>(s2, s3),
-        _mm512_shuffle_f32x4::<0xDD>(s2, s3),
-    ]
 }
 
 /// Pass 2: adds the first `kept` records to their cells in input order, then lists in
