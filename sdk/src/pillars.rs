@@ -433,14 +433,21 @@ impl Pillarizer {
     /// Between the passes: turns the sums of each touched cell into its centroid.
     fn finalise_centroids(&mut self, pillars: usize) -> Result<()> {
         let grid = &self.grid;
-        let cols = grid.cols();
+        let cols = self.binning.cols;
         let z_centre_m = self.binning.z_centre_m;
         for &cell in self.touched.get(..pillars).unwrap_or_default() {
-            let cell = cell as usize;
-            let acc = self.cells.get_mut(cell).ok_or_else(|| cell_out_of_range(cell, grid))?;
-            let (cx, cy) = grid.cell_centre_m(cell / cols, cell % cols);
+            // u32 division (the grid has fewer than 2^26 cells): a 64-bit one costs several
+            // times more on some CPUs.
+            let (Some(acc), Some(row), Some(col)) =
+                (self.cells.get_mut(cell as usize), cell.checked_div(cols), cell.checked_rem(cols))
+            else {
+                return Err(cell_out_of_range(cell as usize, grid));
+            };
+            let (cx, cy) = grid.cell_centre_m(row as usize, col as usize);
             let [sx, sy, sz, n] = acc.sums;
-            acc.sums = [cx + sx / n, cy + sy / n, z_centre_m + sz / n, n];
+            // One 4-lane division (the last lane unused).
+            let [mx, my, mz, _] = [sx / n, sy / n, sz / n, n / n];
+            acc.sums = [cx + mx, cy + my, z_centre_m + mz, n];
             acc.centre = [cx, cy, z_centre_m, 0.0];
         }
         Ok(())
