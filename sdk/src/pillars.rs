@@ -945,6 +945,36 @@ mod tests {
         assert_all_passes_agree(&cloud(5000, 4), small_grid());
     }
 
+    /// Real clouds (nuScenes LIDAR_TOP, Velodyne PCD) through every pass, on the map setting and
+    /// the vehicle setting grids.
+    #[test]
+    fn vector_and_portable_passes_agree_on_real_clouds() {
+        use crate::points::{read_points, PointFormat};
+        let data = std::env::var_os("LIDAR2MAP_SHARED_DIR")
+            .map(std::path::PathBuf::from)
+            .unwrap_or_else(|| std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared"))
+            .join("data");
+        let files = [
+            ("nuscenes-sample", ".pcd.bin", PointFormat::NuScenesBin),
+            ("pcd", ".pcd", PointFormat::Pcd),
+        ];
+        let mut clouds = 0;
+        for (dir, suffix, format) in files {
+            let Ok(entries) = std::fs::read_dir(data.join(dir)) else { continue };
+            let mut paths: Vec<_> = entries.filter_map(|e| e.ok().map(|e| e.path())).collect();
+            paths.sort();
+            for path in paths.iter().filter(|p| p.to_string_lossy().ends_with(suffix)).take(2) {
+                let cloud = read_points(path, format).unwrap();
+                for grid in [GridSpec::MAP_SETTING, GridSpec::VEHICLE_SETTING_1] {
+                    let p = assert_all_passes_agree(&cloud.points, grid);
+                    assert!(p.stats.kept > 1000, "{}: {:?}", path.display(), p.stats);
+                }
+                clouds += 1;
+            }
+        }
+        assert!(clouds >= 3, "the shared data holds real clouds, found {clouds} under {}", data.display());
+    }
+
     #[test]
     fn features_match_an_f64_reference() {
         let g = GridSpec::MAP_SETTING;
