@@ -954,10 +954,8 @@ mod tests {
             .map(std::path::PathBuf::from)
             .unwrap_or_else(|| std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared"))
             .join("data");
-        let files = [
-            ("nuscenes-sample", ".pcd.bin", PointFormat::NuScenesBin),
-            ("pcd", ".pcd", PointFormat::Pcd),
-        ];
+        let files =
+            [("nuscenes-sample", ".pcd.bin", PointFormat::NuScenesBin), ("pcd", ".pcd", PointFormat::Pcd)];
         let mut clouds = 0;
         for (dir, suffix, format) in files {
             let Ok(entries) = std::fs::read_dir(data.join(dir)) else { continue };
