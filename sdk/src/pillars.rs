@@ -445,8 +445,7 @@ impl Pillarizer {
             };
             let (cx, cy) = grid.cell_centre_m(row as usize, col as usize);
             let [sx, sy, sz, n] = acc.sums;
-            // One 4-lane division (the last lane unused).
-            let [mx, my, mz, _] = [sx / n, sy / n, sz / n, n / n];
+            let [mx, my, mz] = [sx / n, sy / n, sz / n];
             acc.sums = [cx + mx, cy + my, z_centre_m + mz, n];
             acc.centre = [cx, cy, z_centre_m, 0.0];
         }
