@@ -54,7 +54,7 @@
 //! good running the next frame's pillarization beside this frame's inference. Measured in
 //! `benches/benches/pillarize.rs`.
 //!
-//! On CPUs with AVX-512 F the passes in [`avx512`] run instead: sixteen points binned per
+//! On CPUs with AVX-512 F the passes in `pillars/avx512.rs` run instead: sixteen points binned per
 //! step and the kept ones compressed into lists, the accumulation as a pass of its own over
 //! those lists, and each row built in one register and written with one masked store, the
 //! cell indices apart (two interleaved output streams write much slower than one each). They
