@@ -22,6 +22,8 @@ pub mod render;
 #[cfg(target_arch = "x86_64")]
 mod simd512;
 pub mod sweeps;
+#[cfg(test)]
+mod test_data;
 
 pub use error::{Error, ErrorCode, Result};
 pub use grid::GridSpec;

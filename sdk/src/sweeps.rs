@@ -244,11 +244,12 @@ impl RigidF32 {
 #[cfg(test)]
 mod tests {
     use std::f64::consts::FRAC_PI_2;
-    use std::path::{Path, PathBuf};
+    use std::path::Path;
 
     use super::*;
     use crate::grid::GridSpec;
     use crate::pillars::pillarize;
+    use crate::test_data::shared_dir;
 
     fn pt(x_m: f32, y_m: f32, z_m: f32) -> Point {
         // A stale time lag that accumulation must overwrite.
@@ -446,12 +447,6 @@ mod tests {
     }
 
     // --- The real nuScenes sweep ---
-
-    fn shared_dir() -> PathBuf {
-        std::env::var_os("LIDAR2MAP_SHARED_DIR")
-            .map(PathBuf::from)
-            .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared"))
-    }
 
     /// The sample's LIDAR_TOP points (N x 5 little-endian f32: x, y, z, intensity, ring).
     fn read_nuscenes_bin(dir: &Path) -> Vec<Point> {

@@ -230,6 +230,7 @@ mod tests {
     use super::super::{GlobalMap, GlobalMapConfig, Storage, WorldRect};
     use super::*;
     use crate::pose::Pose;
+    use crate::test_data::shared_dir;
 
     fn f32_map() -> GlobalMap {
         GlobalMap::new(GlobalMapConfig { storage: Storage::F32, ..GlobalMapConfig::map_setting() }).unwrap()
@@ -358,12 +359,6 @@ mod tests {
         // 25 m ahead of the ego is 25 m north of it; 25 m east of it is not covered (15 m half width).
         assert_eq!(map.cell_at(tx, ty + 25.0).unwrap().observations, 1);
         assert_eq!(map.cell_at(tx + 25.0, ty).unwrap().observations, 0);
-    }
-
-    fn shared_dir() -> std::path::PathBuf {
-        std::env::var_os("LIDAR2MAP_SHARED_DIR")
-            .map(Into::into)
-            .unwrap_or_else(|| std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared"))
     }
 
     fn matrix(v: &serde_json::Value) -> [[f64; 4]; 4] {
