@@ -372,9 +372,7 @@ impl Pillarizer {
         };
         self.record_counts(points_in_ego, &counts, out)?;
         accumulated?;
-        self.finalise_centroids(counts.pillars)?;
-        out.features.resize(counts.kept * NUM_POINT_FEATURES, 0.0);
-        out.cell_index.resize(counts.kept, 0);
+        self.prepare_rows(&counts, out)?;
         // SAFETY: the caller's CPU check.
         unsafe {
             avx512::write_rows(
@@ -400,10 +398,17 @@ impl Pillarizer {
         check_point_count(points_in_ego)?;
         let counts = self.bin_and_accumulate(points_in_ego);
         self.record_counts(points_in_ego, &counts, out)?;
+        self.prepare_rows(&counts, out)?;
+        self.write_features(points_in_ego, counts.kept, out)
+    }
+
+    /// Between accumulation and the rows, whichever passes run: the centroids, and the output
+    /// buffers sized for the kept points.
+    fn prepare_rows(&mut self, counts: &BinCounts, out: &mut Pillars) -> Result<()> {
         self.finalise_centroids(counts.pillars)?;
         out.features.resize(counts.kept * NUM_POINT_FEATURES, 0.0);
         out.cell_index.resize(counts.kept, 0);
-        self.write_features(points_in_ego, counts.kept, out)
+        Ok(())
     }
 
     /// Copies pass 1's counts into `out`; an error naming them when no point was kept.
@@ -949,10 +954,7 @@ mod tests {
     #[test]
     fn vector_and_portable_passes_agree_on_real_clouds() {
         use crate::points::{read_points, PointFormat};
-        let data = std::env::var_os("LIDAR2MAP_SHARED_DIR")
-            .map(std::path::PathBuf::from)
-            .unwrap_or_else(|| std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared"))
-            .join("data");
+        let data = crate::test_data::shared_dir().join("data");
         let files =
             [("nuscenes-sample", ".pcd.bin", PointFormat::NuScenesBin), ("pcd", ".pcd", PointFormat::Pcd)];
         let mut clouds = 0;

@@ -5,9 +5,10 @@
 //! output is bit-identical to theirs; the parent's tests compare the two on every run.
 //!
 //! The work is split differently, to keep the vector units busy:
-//! 1. [`bin`] takes sixteen points at a time (five gathers, one per channel), bins them and
-//!    *compresses* the kept ones into three lists: input index, cell, and the offset from the
-//!    cell centre as a 16-byte record `[dx, dy, dz, 1]`.
+//! 1. [`bin`] takes sixteen points at a time (five plain loads and permutes when all their
+//!    channels are finite, else masked gathers), bins them and *compresses* the kept ones into
+//!    lists: input index, cell, and the offset from the cell centre as a 16-byte record
+//!    `[dx, dy, dz, 1]`.
 //! 2. [`accumulate`] adds each record to its cell, in input order (one 4-lane addition), and
 //!    then lists the cells in the order they first appear. Dropped points never touch an
 //!    accumulator.
