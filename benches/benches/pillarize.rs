@@ -1,9 +1,11 @@
-//! Pillarization of 100k points on the map-setting grid (400 x 200 cells), on one core.
+//! Pillarization of 100k points on the map-setting grid (400 x 200 cells), on one core, with
+//! f32 features and with f16 ones (what an FP16 model's engine writes).
 //!
 //! Target: at most 1 ms per frame. `lidar2map::pillars` uses no threads, so this measures
 //! exactly one core. Run: `cargo bench -p lidar2map-benches --bench pillarize`.
 
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
+use lidar2map::model_meta::Precision;
 use lidar2map::pillars::Pillarizer;
 use lidar2map::points::Point;
 use lidar2map::GridSpec;
@@ -35,6 +37,12 @@ fn bench(c: &mut Criterion) {
     group.throughput(Throughput::Elements(points.len() as u64));
     group.bench_function("map_setting_100k_points_1_core", |b| {
         b.iter(|| pillarizer.run(std::hint::black_box(&points)).map(|p| p.num_pillars).unwrap_or(0))
+    });
+    let mut f16_pillarizer = Pillarizer::new(GridSpec::MAP_SETTING)
+        .expect("map setting grid is valid")
+        .with_feature_precision(Precision::Fp16);
+    group.bench_function("map_setting_100k_points_1_core_f16_features", |b| {
+        b.iter(|| f16_pillarizer.run(std::hint::black_box(&points)).map(|p| p.num_pillars).unwrap_or(0))
     });
     group.finish();
 }

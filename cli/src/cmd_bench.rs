@@ -4,6 +4,13 @@
 //! overhead over a bare ONNX Runtime `Session::run` on the same input, peak memory and the
 //! machine.
 //!
+//! The SDK overhead is measured twice. The headline figure is paired: each frame's
+//! pillarize + run + softmax / argmax divided by the `Session::run` inside that frame's run
+//! (the same session, the same input), then the median over frames. The cross-check divides
+//! the median frame by the median of a bare `Session::run` on a second session of the same
+//! model, fed the same input each frame; two sessions differ in speed by a few per cent from
+//! run to run on a busy host, which is why it is not the headline.
+//!
 //! The GFLOPs are counted from the ONNX graph ([`lidar2map_export::onnx::flops`]: 2 x the MACs
 //! of `Conv`, `ConvTranspose`, `MatMul` and `Gemm`, shapes propagated with the number of points
 //! fed to the model in the last frame), so any exported model gets a number, FP32 and FP16
@@ -66,8 +73,8 @@ pub struct BenchArgs {
     /// feature and a GPU build of ONNX Runtime through ORT_DYLIB_PATH).
     #[arg(long, default_value = "cpu")]
     pub provider: String,
-    /// Skip the bare `Session::run` comparison (halves the time on large models; no SDK
-    /// overhead is reported).
+    /// Skip the bare `Session::run` on a second session (halves the time on large models; the
+    /// paired SDK overhead is still reported, its cross-check is not).
     #[arg(long)]
     pub no_bare: bool,
     /// Print one JSON object instead of the table.
@@ -91,6 +98,10 @@ struct StageMedians {
     infer: f64,
     /// A bare `Session::run` on the same input, no checks, no conversion, no output copy.
     bare_run: f64,
+    /// The `Session::run` inside the SDK's run stage.
+    session_run: f64,
+    /// Per frame, (pillarize + run + softmax / argmax) ÷ the `Session::run` inside it.
+    overhead_paired: f64,
 }
 
 /// Runs the benchmark and prints the report.
@@ -130,7 +141,7 @@ pub fn run(args: &BenchArgs) -> Result<()> {
     }
     let mut global_map =
         GlobalMap::new(GlobalMapConfig::new(meta.classes.clone(), f64::from(meta.grid.resolution_m)))?;
-    let mut samples: Vec<[f64; 7]> = Vec::with_capacity(args.frames);
+    let mut samples: Vec<[f64; 8]> = Vec::with_capacity(args.frames);
     let mut points_fed = 0usize;
     let mut points_given = 0usize;
     for i in 0..total {
@@ -170,6 +181,7 @@ pub fn run(args: &BenchArgs) -> Result<()> {
                 frame.as_secs_f64(),
                 bare_s,
                 warp_fuse.as_secs_f64(),
+                timings.session_run.as_secs_f64(),
             ]);
         }
         bar.inc(1);
@@ -186,6 +198,10 @@ pub fn run(args: &BenchArgs) -> Result<()> {
         infer: median(samples.iter().map(|s| s[1] + s[2] + s[3]).collect()),
         bare_run: column(5),
         warp_fuse: column(6),
+        session_run: column(7),
+        overhead_paired: median(
+            samples.iter().filter(|s| s[7] > 0.0).map(|s| (s[1] + s[2] + s[3]) / s[7]).collect(),
+        ),
     };
     // `train_config` is a student configuration (untrained exports) or a whole training
     // configuration whose `student` field is one (`export --run`).
@@ -401,8 +417,14 @@ impl Report<'_> {
         self.gflops.filter(|_| self.stages.run > 0.0).map(|g| g / self.stages.run)
     }
 
-    /// Whole frame (without the read) ÷ bare run; `None` without a bare run.
+    /// Per frame, the whole frame (without the read) ÷ its own `Session::run`; the median.
     fn sdk_overhead(&self) -> Option<f64> {
+        (self.stages.overhead_paired > 0.0).then_some(self.stages.overhead_paired)
+    }
+
+    /// The median whole frame (without the read) ÷ the median bare run on a second session;
+    /// `None` without a bare run.
+    fn sdk_overhead_vs_bare(&self) -> Option<f64> {
         (self.stages.bare_run > 0.0).then(|| self.stages.infer / self.stages.bare_run)
     }
 
@@ -427,6 +449,7 @@ impl Report<'_> {
                 "read": s.read,
                 "pillarize": s.pillarize,
                 "run": s.run,
+                "session_run": s.session_run,
                 "softmax_argmax": s.softmax_argmax,
                 "frame": s.frame,
                 "warp_fuse": s.warp_fuse,
@@ -439,6 +462,7 @@ impl Report<'_> {
             "gflops_config": self.gflops_config,
             "achieved_gflops_per_s": self.achieved_gflops_per_s(),
             "sdk_overhead_ratio": self.sdk_overhead(),
+            "sdk_overhead_vs_bare_ratio": self.sdk_overhead_vs_bare(),
             "peak_memory_kib": self.peak_memory_kib,
             "machine": {
                 "cpu": self.machine.cpu,
@@ -488,18 +512,27 @@ impl Report<'_> {
         }
         println!("  pillarize      {}", ms(s.pillarize));
         println!("  run            {}", ms(s.run));
+        println!("    Session::run {}   (inside the run)", ms(s.session_run));
         println!("  softmax/argmax {}", ms(s.softmax_argmax));
         println!("  whole frame    {}", ms(s.frame));
         if s.bare_run > 0.0 {
-            println!("  bare run       {}   (Session::run alone, same input)", ms(s.bare_run));
+            println!(
+                "  bare run       {}   (Session::run alone on a second session, same input)",
+                ms(s.bare_run)
+            );
         }
         println!(
             "  warp + fuse    {}   (into a global map, f16; after the frame, not in it)",
             ms(s.warp_fuse)
         );
         match self.sdk_overhead() {
-            Some(r) => println!("SDK overhead     {r:.3} x   (pillarize + run + softmax/argmax ÷ bare run)"),
-            None => println!("SDK overhead     not measured (--no-bare)"),
+            Some(r) => println!(
+                "SDK overhead     {r:.3} x   (pillarize + run + softmax/argmax ÷ the Session::run in it, per frame)"
+            ),
+            None => println!("SDK overhead     not measured (Session::run took no measurable time)"),
+        }
+        if let Some(r) = self.sdk_overhead_vs_bare() {
+            println!("                 {r:.3} x   against the bare run on a second session (medians)");
         }
         match (self.gflops, self.achieved_gflops_per_s()) {
             (Some(g), Some(r)) => println!(

@@ -11,6 +11,7 @@ pub mod error;
 mod fast_math;
 pub mod global_map;
 pub mod grid;
+mod halves;
 pub mod local_map;
 pub mod metrics;
 pub mod model_meta;

@@ -60,11 +60,21 @@
 //! cell indices apart (two interleaved output streams write much slower than one each). They
 //! are bit-identical to the portable passes (tested on every run); the portable passes
 //! compiled for AVX2 serve CPUs without AVX-512.
+//!
+//! # f16 features
+//! For an FP16 model, [`Pillarizer::with_feature_precision`] with [`Precision::Fp16`] writes
+//! the features as f16 ([`Pillars::features_f16`]; rounded to nearest, ties to even, from the
+//! same f32 values), so the engine need not convert them. The AVX-512 rows are converted in
+//! the register they are built in and written at half the bytes; the portable passes write
+//! f32 rows and convert them after. Both give the f16 of the f32 features, bit for bit.
+
+use half::f16;
 
 use crate::error::{Error, Result};
 use crate::fast_math::floor_below_2_pow_23;
 use crate::grid::GridSpec;
-use crate::model_meta::POINT_FEATURES;
+use crate::halves;
+use crate::model_meta::{Precision, POINT_FEATURES};
 use crate::points::Point;
 
 #[cfg(target_arch = "x86_64")]
@@ -120,14 +130,20 @@ pub struct PillarStats {
 ///
 /// # Shapes
 /// - `features`: `[num_points, NUM_POINT_FEATURES]`, row-major, f32 (the ONNX input
-///   [`crate::model_meta::INPUT_POINT_FEATURES`]).
+///   [`crate::model_meta::INPUT_POINT_FEATURES`]); empty when the pillarizer writes f16.
+/// - `features_f16`: the same as f16, when the pillarizer writes f16
+///   ([`Pillarizer::with_feature_precision`]); empty otherwise.
 /// - `cell_index`: `[num_points]`, i64, the flat index `row * cols + col` of each point's cell
 ///   (row = y index, col = x index, as [`GridSpec`]); the ONNX input
 ///   [`crate::model_meta::INPUT_POINT_CELL_INDEX`] is this shaped `[num_points, 1]`.
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct Pillars {
-    /// Per-point features, `num_points x 15`, row-major, columns as [`POINT_FEATURES`].
+    /// Per-point features, `num_points x 15`, row-major, columns as [`POINT_FEATURES`] (empty
+    /// from a pillarizer that writes f16).
     pub features: Vec<f32>,
+    /// The features as f16, `num_points x 15`, from a pillarizer made with
+    /// [`Precision::Fp16`] features (empty otherwise).
+    pub features_f16: Vec<f16>,
     /// Per-point flat cell index `row * cols + col`.
     pub cell_index: Vec<i64>,
     /// Number of non-empty pillars (distinct values in `cell_index`).
@@ -223,6 +239,8 @@ pub struct Pillarizer {
     out: Pillars,
     /// Which passes run (the best the CPU has; tests compare them).
     passes: Passes,
+    /// f32 or f16 features.
+    feature_precision: Precision,
     /// The kept points as the AVX-512 passes list them.
     #[cfg(target_arch = "x86_64")]
     kept_lists: avx512::KeptLists,
@@ -290,9 +308,22 @@ impl Pillarizer {
             kept: Vec::new(),
             out: Pillars::default(),
             passes: Passes::detect(),
+            feature_precision: Precision::Fp32,
             #[cfg(target_arch = "x86_64")]
             kept_lists: avx512::KeptLists::default(),
         })
+    }
+
+    /// Writes the features as `precision`: f32 into [`Pillars::features`] (the default), or f16
+    /// into [`Pillars::features_f16`] (for an FP16 model).
+    pub fn with_feature_precision(mut self, precision: Precision) -> Self {
+        self.feature_precision = precision;
+        self
+    }
+
+    /// Whether the features are written as f32 or f16.
+    pub fn feature_precision(&self) -> Precision {
+        self.feature_precision
     }
 
     /// The grid.
@@ -331,6 +362,7 @@ impl Pillarizer {
         }
         if result.is_err() {
             out.features.clear();
+            out.features_f16.clear();
             out.cell_index.clear();
             out.num_pillars = 0;
         }
@@ -372,18 +404,25 @@ impl Pillarizer {
         };
         self.record_counts(points_in_ego, &counts, out)?;
         accumulated?;
-        self.prepare_rows(&counts, out)?;
+        self.prepare_rows(&counts, self.feature_precision, out)?;
+        let (cells, lists, grid) = (&self.cells, &self.kept_lists, &self.grid);
+        let (kept, cell_index) = (counts.kept, &mut out.cell_index);
         // SAFETY: the caller's CPU check.
         unsafe {
-            avx512::write_rows(
-                points_in_ego,
-                &self.cells,
-                &self.kept_lists,
-                counts.kept,
-                &mut out.features,
-                &mut out.cell_index,
-                &self.grid,
-            )
+            match self.feature_precision {
+                Precision::Fp32 => {
+                    avx512::write_rows(points_in_ego, cells, lists, kept, &mut out.features, cell_index, grid)
+                }
+                Precision::Fp16 => avx512::write_rows(
+                    points_in_ego,
+                    cells,
+                    lists,
+                    kept,
+                    &mut out.features_f16,
+                    cell_index,
+                    grid,
+                ),
+            }
         }
     }
 
@@ -398,15 +437,31 @@ impl Pillarizer {
         check_point_count(points_in_ego)?;
         let counts = self.bin_and_accumulate(points_in_ego);
         self.record_counts(points_in_ego, &counts, out)?;
-        self.prepare_rows(&counts, out)?;
-        self.write_features(points_in_ego, counts.kept, out)
+        // f32 rows in every case; for f16 features, converted after.
+        self.prepare_rows(&counts, Precision::Fp32, out)?;
+        self.write_features(points_in_ego, counts.kept, out)?;
+        if self.feature_precision == Precision::Fp16 {
+            halves::convert_into(&out.features, &mut out.features_f16);
+            out.features.clear();
+        }
+        Ok(())
     }
 
     /// Between accumulation and the rows, whichever passes run: the centroids, and the output
-    /// buffers sized for the kept points.
-    fn prepare_rows(&mut self, counts: &BinCounts, out: &mut Pillars) -> Result<()> {
+    /// buffers sized for the kept points, `rows` the one written (the other left empty).
+    fn prepare_rows(&mut self, counts: &BinCounts, rows: Precision, out: &mut Pillars) -> Result<()> {
         self.finalise_centroids(counts.pillars)?;
-        out.features.resize(counts.kept * NUM_POINT_FEATURES, 0.0);
+        let len = counts.kept * NUM_POINT_FEATURES;
+        match rows {
+            Precision::Fp32 => {
+                out.features.resize(len, 0.0);
+                out.features_f16.clear();
+            }
+            Precision::Fp16 => {
+                out.features_f16.resize(len, f16::ZERO);
+                out.features.clear();
+            }
+        }
         out.cell_index.resize(counts.kept, 0);
         Ok(())
     }
@@ -908,6 +963,26 @@ mod tests {
                     }
                     (Err(got), Err(expected)) => assert_eq!(got.to_string(), expected.to_string()),
                     _ => panic!("{passes:?}: {got:?} against {expected:?}"),
+                }
+            }
+        }
+        // f16 features, from every pass: `f16::from_f32` of the f32 features.
+        let halves = |p: &Pillars| p.features.iter().map(|&v| f16::from_f32(v).to_bits()).collect::<Vec<_>>();
+        let half_bits = |p: &Pillars| p.features_f16.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+        for passes in [Passes::Portable].into_iter().chain(vector_passes()) {
+            let mut f16_pillarizer = Pillarizer::new(g).unwrap().with_feature_precision(Precision::Fp16);
+            f16_pillarizer.passes = passes;
+            for _ in 0..2 {
+                let got = f16_pillarizer.run(points).cloned();
+                match (&got, &expected) {
+                    (Ok(got), Ok(expected)) => {
+                        assert!(got.features.is_empty(), "{passes:?}: f32 features next to f16 ones");
+                        assert_eq!(got.cell_index, expected.cell_index, "{passes:?} f16");
+                        assert_eq!((got.num_pillars, got.stats), (expected.num_pillars, expected.stats));
+                        assert_eq!(half_bits(got), halves(expected), "{passes:?} f16");
+                    }
+                    (Err(got), Err(expected)) => assert_eq!(got.to_string(), expected.to_string()),
+                    _ => panic!("{passes:?} f16: {got:?} against {expected:?}"),
                 }
             }
         }

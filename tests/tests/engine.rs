@@ -1,11 +1,12 @@
 //! End-to-end tests of the inference engine with models written by the real exporter.
 
 use std::path::{Path, PathBuf};
+use std::time::Duration;
 
 use lidar2map::engine::Engine;
 use lidar2map::local_map::LocalMap;
-use lidar2map::model_meta::{map_classes, ModelMeta};
-use lidar2map::pillars::pillarize;
+use lidar2map::model_meta::{map_classes, ModelMeta, Precision};
+use lidar2map::pillars::{pillarize, Pillarizer};
 use lidar2map::points::{read_points, Point, PointFormat};
 use lidar2map::render::{read_labels_png, render_local_map, write_labels_png};
 use lidar2map::ErrorCode;
@@ -170,6 +171,7 @@ fn nuscenes_sample_end_to_end() {
     assert!(p.kept > 15_000 && p.dropped_outside_grid > 1_000, "{p:?}");
     assert!(stats.pillars > 1_000 && stats.pillars < p.kept, "{stats:?}");
     assert!(timings.run > timings.softmax_argmax, "{timings:?}");
+    assert!(timings.session_run > Duration::ZERO && timings.session_run <= timings.run, "{timings:?}");
     assert_eq!(timings.total(), timings.pillarize + timings.run + timings.softmax_argmax);
 
     // The map is the softmax / argmax of the bare run on the same pillars.
@@ -246,6 +248,41 @@ fn fp32_and_fp16_engines_agree_on_real_frames() {
         assert!(prob_mean < 1e-3, "{name}: probabilities differ by {prob_mean} on average");
         assert!(same > 0.995, "{name}: only {same} of the labels agree");
     }
+}
+
+/// An FP16 session converts the features into a buffer it keeps from frame to frame: each
+/// frame gives exactly the logits of a fresh engine, whether a larger or a smaller frame came
+/// before it.
+#[test]
+fn fp16_features_buffer_kept_between_frames_changes_no_result() {
+    let (_dir, models) = export();
+    let grid = Engine::builder(&models.fp16).commit().unwrap().meta().grid;
+    let frames = [nuscenes_points_in_ego(), av2_points_in_ego()]
+        .map(|points| pillarize(&points[..points.len().min(81_920)], &grid).unwrap());
+    assert_ne!(frames[0].num_points(), frames[1].num_points());
+    let fresh: Vec<Vec<f32>> = frames
+        .iter()
+        .map(|p| Engine::builder(&models.fp16).with_threads(1).commit().unwrap().run_logits(p).unwrap())
+        .collect();
+    let engine = Engine::builder(&models.fp16).with_threads(1).commit().unwrap();
+    for i in [1, 0, 1, 0, 0] {
+        let logits = engine.run_logits(&frames[i]).unwrap();
+        assert!(logits == fresh[i], "frame {i} after others differs from a fresh engine's");
+    }
+
+    // The frame path pillarizes straight to f16: the same logits as f32 pillars converted.
+    let points = nuscenes_points_in_ego();
+    let (map, _) = engine.infer_points(&points).unwrap();
+    assert_eq!(map, LocalMap::from_logits(grid, map_classes(), &fresh[0]).unwrap());
+    let f16_pillars =
+        Pillarizer::new(grid).unwrap().with_feature_precision(Precision::Fp16).run(&points).unwrap().clone();
+    assert!(f16_pillars.features.is_empty() && !f16_pillars.features_f16.is_empty());
+    assert!(engine.run_logits(&f16_pillars).unwrap() == fresh[0]);
+    // An FP32 model refuses f16 features, naming them.
+    let fp32 = Engine::builder(&models.fp32).commit().unwrap();
+    let e = fp32.run_logits(&f16_pillars).unwrap_err();
+    assert_eq!(e.code(), ErrorCode::InvalidArgument);
+    assert!(e.to_string().contains("f16 point features for an FP32 model"), "{e}");
 }
 
 /// One engine shared by several threads gives exactly what a one-session engine gives.

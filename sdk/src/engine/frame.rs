@@ -4,10 +4,12 @@ use std::borrow::Cow;
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
+use super::io::Features;
 use super::Engine;
 use crate::error::Result;
 use crate::grid::GridSpec;
 use crate::local_map::LocalMap;
+use crate::model_meta::Precision;
 use crate::pillars::{PillarStats, Pillarizer, Pillars};
 use crate::points::Point;
 
@@ -16,8 +18,13 @@ use crate::points::Point;
 pub struct FrameTimings {
     /// Trimming to the model's point budget and pillarization.
     pub pillarize: Duration,
-    /// The ONNX Runtime run.
+    /// The ONNX Runtime run: feeding the inputs (for FP16 models, the features converted to
+    /// f16), `Session::run`, and reading the logits.
     pub run: Duration,
+    /// Of [`FrameTimings::run`], the time inside ONNX Runtime's `Session::run` alone. The whole
+    /// frame ([`FrameTimings::total`]) divided by it is the SDK's overhead on the same session
+    /// and input.
+    pub session_run: Duration,
     /// Softmax over classes and argmax ([`LocalMap::from_logits`]).
     pub softmax_argmax: Duration,
     /// Point and pillar counts.
@@ -51,18 +58,19 @@ pub struct FrameStats {
 pub(crate) struct PillarizerPool(Mutex<Vec<Pillarizer>>);
 
 impl PillarizerPool {
-    /// Pillarizes `points_in_ego` on `grid` with a pooled [`Pillarizer`] and hands the
-    /// pillars, in its buffers, to `use_pillars`.
+    /// Pillarizes `points_in_ego` on `grid` with a pooled [`Pillarizer`] writing features as
+    /// `precision` (the model's), and hands the pillars, in its buffers, to `use_pillars`.
     fn with_pillars<T>(
         &self,
         points_in_ego: &[Point],
         grid: &GridSpec,
+        precision: Precision,
         use_pillars: impl FnOnce(&Pillars) -> T,
     ) -> Result<T> {
         let pooled = self.0.lock().ok().and_then(|mut v| v.pop());
         let mut pillarizer = match pooled {
             Some(p) => p,
-            None => Pillarizer::new(*grid)?,
+            None => Pillarizer::new(*grid)?.with_feature_precision(precision),
         };
         let result = pillarizer.run(points_in_ego).map(use_pillars);
         if let Ok(mut v) = self.0.lock() {
@@ -96,15 +104,17 @@ pub(crate) fn trim_points(points_in_ego: &[Point], max_points: usize) -> Cow<'_,
 }
 
 impl Engine {
-    /// Runs the model on pillars (made on this model's grid) and returns the raw logits.
+    /// Runs the model on pillars (made on this model's grid) and returns the raw logits. The
+    /// features may be f32 or, for an FP16 model, f16 ([`Pillars::features_f16`]).
     ///
     /// # Shapes
     /// - returns `[classes, rows, cols]`.
     ///
     /// # Errors
-    /// As [`Engine::run_model_inputs`].
+    /// As [`Engine::run_model_inputs`]; [`crate::Error::InvalidArgument`] for f16 features
+    /// and an FP32 model.
     pub fn run_logits(&self, pillars: &Pillars) -> Result<Vec<f32>> {
-        self.run_model_inputs(&pillars.features, &pillars.cell_index)
+        self.run_features(Features::of(pillars), &pillars.cell_index)
     }
 
     /// Runs the model on pillars and returns the local map (softmax and argmax).
@@ -127,21 +137,22 @@ impl Engine {
         let t0 = Instant::now();
         let max_points = self.meta.sweeps.max_points as usize;
         let kept = trim_points(points_in_ego, max_points);
-        let (logits, stats, num_pillars, t1) =
-            self.pillarizers.with_pillars(&kept, &self.meta.grid, |pillars| {
+        let (run, stats, num_pillars, t1) =
+            self.pillarizers.with_pillars(&kept, &self.meta.grid, self.meta.precision, |pillars| {
                 let t1 = Instant::now();
-                // Made here on the model's grid: finite features, indices inside the grid, so the
-                // input checks of `run_model_inputs` are skipped.
-                let logits = self.run_checked_inputs(&pillars.features, &pillars.cell_index);
+                // Made here on the model's grid, as the model's precision: finite features,
+                // indices inside the grid, so the input checks of `run_model_inputs` are skipped.
+                let logits = self.run_checked_inputs(Features::of(pillars), &pillars.cell_index);
                 (logits, pillars.stats, pillars.num_pillars, t1)
             })?;
-        let logits = logits?;
+        let (logits, session_run) = run?;
         let t2 = Instant::now();
         let map = LocalMap::from_logits_vec(self.meta.grid, self.meta.classes.clone(), logits)?;
         let t3 = Instant::now();
         let timings = FrameTimings {
             pillarize: t1 - t0,
             run: t2 - t1,
+            session_run,
             softmax_argmax: t3 - t2,
             stats: FrameStats {
                 points_given: points_in_ego.len(),

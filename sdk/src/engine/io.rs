@@ -1,17 +1,54 @@
 //! Feeding the model and reading its output: FP32 or FP16 (`half::f16`) tensors.
 
 use std::path::Path;
+use std::time::{Duration, Instant};
 
 use half::f16;
 use half::slice::HalfFloatSliceExt;
-use ort::session::Session;
-use ort::value::{Tensor, TensorElementType, TensorRef};
+use ort::session::SessionOutputs;
+use ort::value::{DynValueRef, TensorElementType, TensorRef};
 
 use super::contract;
+use super::pool::SessionSlot;
 use crate::error::{Error, Result};
+use crate::halves;
 use crate::model_meta::{
     ModelMeta, Precision, INPUT_POINT_CELL_INDEX, INPUT_POINT_FEATURES, OUTPUT_LOGITS, POINT_FEATURES,
 };
+use crate::pillars::Pillars;
+
+/// Point features, `[N, 15]` row-major, as f32 or as f16.
+#[derive(Clone, Copy, Debug)]
+pub(crate) enum Features<'a> {
+    F32(&'a [f32]),
+    F16(&'a [f16]),
+}
+
+impl<'a> Features<'a> {
+    /// The features of `pillars`: f16 when the pillarizer wrote f16, else f32.
+    pub(crate) fn of(pillars: &'a Pillars) -> Features<'a> {
+        if pillars.features.is_empty() && !pillars.features_f16.is_empty() {
+            Features::F16(&pillars.features_f16)
+        } else {
+            Features::F32(&pillars.features)
+        }
+    }
+
+    fn len(&self) -> usize {
+        match self {
+            Features::F32(v) => v.len(),
+            Features::F16(v) => v.len(),
+        }
+    }
+
+    /// The first NaN or infinite value: its position and value.
+    fn first_non_finite(&self) -> Option<(usize, f32)> {
+        match self {
+            Features::F32(v) => v.iter().position(|v| !v.is_finite()).map(|i| (i, v[i])),
+            Features::F16(v) => v.iter().position(|v| !v.is_finite()).map(|i| (i, v[i].to_f32())),
+        }
+    }
+}
 
 /// Checks the two inputs before they reach ONNX Runtime.
 ///
@@ -21,7 +58,11 @@ use crate::model_meta::{
 ///
 /// # Errors
 /// [`Error::InvalidArgument`] naming the first inconsistency.
-pub(crate) fn check_inputs(point_features: &[f32], point_cell_index: &[i64], cells: usize) -> Result<()> {
+pub(crate) fn check_inputs(
+    point_features: Features<'_>,
+    point_cell_index: &[i64],
+    cells: usize,
+) -> Result<()> {
     let width = POINT_FEATURES.len();
     let n = point_cell_index.len();
     if point_features.len() != n * width {
@@ -38,9 +79,9 @@ pub(crate) fn check_inputs(point_features: &[f32], point_cell_index: &[i64], cel
             "point cell index {i}: expected 0 .. {cells} (the model's grid), found {v}"
         )));
     }
-    if let Some(i) = point_features.iter().position(|v| !v.is_finite()) {
+    if let Some((i, v)) = point_features.first_non_finite() {
         return Err(Error::InvalidArgument(format!(
-            "point features: point {} feature {} ({}) is not finite",
+            "point features: point {} feature {} ({}) is not finite ({v})",
             i / width,
             i % width,
             POINT_FEATURES.get(i % width).copied().unwrap_or("?")
@@ -49,7 +90,13 @@ pub(crate) fn check_inputs(point_features: &[f32], point_cell_index: &[i64], cel
     Ok(())
 }
 
-/// Runs one inference and returns the logits as f32, `[classes, rows, cols]`.
+/// Runs one inference on `slot`'s session and returns the logits as f32,
+/// `[classes, rows, cols]`, with the time spent inside `Session::run`. FP16 models given f32
+/// features get them converted into the slot's buffer; f16 features go in as they are.
+///
+/// # Errors
+/// [`Error::InvalidArgument`] for f16 features and an FP32 model; [`Error::Inference`] and
+/// [`Error::ModelMismatch`] as [`crate::engine::Engine::run_model_inputs`].
 ///
 /// # Shapes
 /// - `point_features`: `[N, 15]`; `point_cell_index`: `[N]`.
@@ -57,31 +104,49 @@ pub(crate) fn check_inputs(point_features: &[f32], point_cell_index: &[i64], cel
 pub(crate) fn run(
     path: &Path,
     meta: &ModelMeta,
-    session: &mut Session,
-    point_features: &[f32],
+    slot: &mut SessionSlot,
+    point_features: Features<'_>,
     point_cell_index: &[i64],
-) -> Result<Vec<f32>> {
+) -> Result<(Vec<f32>, Duration)> {
     let n = point_cell_index.len();
     let width = POINT_FEATURES.len();
     let ort_err = |what: &str, e: ort::Error| Error::Inference(format!("{}: {what}: {e}", path.display()));
     let index = TensorRef::from_array_view(([n, 1usize], point_cell_index))
         .map_err(|e| ort_err("cell index tensor", e))?;
-    let outputs = match meta.precision {
-        Precision::Fp32 => {
-            let features = TensorRef::from_array_view(([n, width], point_features))
-                .map_err(|e| ort_err("feature tensor", e))?;
-            session.run(ort::inputs![INPUT_POINT_FEATURES => features, INPUT_POINT_CELL_INDEX => index])
+    let SessionSlot { session, features_f16 } = slot;
+    let timed_run = |features: Result<DynValueRef<'_>>| -> Result<(SessionOutputs<'_>, Duration)> {
+        let t = Instant::now();
+        let outputs = session
+            .run(ort::inputs![INPUT_POINT_FEATURES => features?, INPUT_POINT_CELL_INDEX => index])
+            .map_err(|e| ort_err("run", e))?;
+        Ok((outputs, t.elapsed()))
+    };
+    let feature_tensor = |e| ort_err("feature tensor", e);
+    let (outputs, session_run) = match (meta.precision, point_features) {
+        (Precision::Fp32, Features::F32(values)) => timed_run(
+            TensorRef::from_array_view(([n, width], values)).map(|t| t.into_dyn()).map_err(feature_tensor),
+        )?,
+        (Precision::Fp16, given) => {
+            let values = match given {
+                Features::F16(values) => values,
+                Features::F32(values) => {
+                    halves::convert_into(values, features_f16);
+                    features_f16.as_slice()
+                }
+            };
+            timed_run(
+                TensorRef::from_array_view(([n, width], values))
+                    .map(|t| t.into_dyn())
+                    .map_err(feature_tensor),
+            )?
         }
-        Precision::Fp16 => {
-            let mut halves = vec![f16::ZERO; point_features.len()];
-            // Vectorised (F16C where the CPU has it), rounding to nearest even as `from_f32`.
-            halves.convert_from_f32_slice(point_features);
-            let features =
-                Tensor::from_array(([n, width], halves)).map_err(|e| ort_err("feature tensor", e))?;
-            session.run(ort::inputs![INPUT_POINT_FEATURES => features, INPUT_POINT_CELL_INDEX => index])
+        (Precision::Fp32, Features::F16(_)) => {
+            return Err(Error::InvalidArgument(format!(
+                "{}: f16 point features for an FP32 model (pillarize with f32 features)",
+                path.display()
+            )))
         }
-    }
-    .map_err(|e| ort_err("run", e))?;
+    };
     let logits = outputs
         .get(OUTPUT_LOGITS)
         .ok_or_else(|| Error::Inference(format!("{}: no output named {OUTPUT_LOGITS}", path.display())))?;
@@ -114,7 +179,7 @@ pub(crate) fn run(
             )))
         }
     };
-    Ok(values)
+    Ok((values, session_run))
 }
 
 #[cfg(test)]
@@ -124,14 +189,14 @@ mod tests {
     #[test]
     fn inputs_are_checked_before_the_run() {
         let ok = vec![0f32; 30];
-        check_inputs(&ok, &[0, 5], 6).unwrap();
-        let e = check_inputs(&ok[..29], &[0, 5], 6).unwrap_err().to_string();
+        check_inputs(Features::F32(&ok), &[0, 5], 6).unwrap();
+        let e = check_inputs(Features::F32(&ok[..29]), &[0, 5], 6).unwrap_err().to_string();
         assert!(e.contains("expected 30") && e.contains("found 29"), "{e}");
-        let e = check_inputs(&ok, &[0, 6], 6).unwrap_err().to_string();
+        let e = check_inputs(Features::F32(&ok), &[0, 6], 6).unwrap_err().to_string();
         assert!(e.contains("index 1") && e.contains("found 6"), "{e}");
         let mut bad = ok.clone();
         bad[15 + 4] = f32::INFINITY;
-        let e = check_inputs(&bad, &[0, 1], 6).unwrap_err().to_string();
+        let e = check_inputs(Features::F32(&bad), &[0, 1], 6).unwrap_err().to_string();
         assert!(e.contains("point 1 feature 4 (time_lag_s)"), "{e}");
     }
 }

@@ -271,15 +271,23 @@ impl Engine {
     /// a non-finite feature), [`Error::Inference`] when ONNX Runtime fails,
     /// [`Error::ModelMismatch`] for an output that differs from the metadata.
     pub fn run_model_inputs(&self, point_features: &[f32], point_cell_index: &[i64]) -> Result<Vec<f32>> {
-        io::check_inputs(point_features, point_cell_index, self.meta.grid.cells())?;
-        self.run_checked_inputs(point_features, point_cell_index)
+        self.run_features(io::Features::F32(point_features), point_cell_index)
     }
 
-    /// [`Engine::run_model_inputs`] on inputs known to pass its checks.
-    fn run_checked_inputs(&self, point_features: &[f32], point_cell_index: &[i64]) -> Result<Vec<f32>> {
-        self.pool.with_session(|session| {
-            io::run(&self.path, &self.meta, session, point_features, point_cell_index)
-        })
+    /// [`Engine::run_model_inputs`] for features of either type.
+    fn run_features(&self, point_features: io::Features<'_>, point_cell_index: &[i64]) -> Result<Vec<f32>> {
+        io::check_inputs(point_features, point_cell_index, self.meta.grid.cells())?;
+        self.run_checked_inputs(point_features, point_cell_index).map(|(logits, _)| logits)
+    }
+
+    /// [`Engine::run_model_inputs`] on inputs known to pass its checks; also returns the time
+    /// spent inside `Session::run`.
+    fn run_checked_inputs(
+        &self,
+        point_features: io::Features<'_>,
+        point_cell_index: &[i64],
+    ) -> Result<(Vec<f32>, std::time::Duration)> {
+        self.pool.with_session(|slot| io::run(&self.path, &self.meta, slot, point_features, point_cell_index))
     }
 
     /// The names of the model's inputs and outputs, for diagnostics.

@@ -5,17 +5,27 @@
 //! first free session, starting from a rotating offset so load spreads evenly; when all are
 //! busy it waits for the session at that offset. With `k` sessions, up to `k` inferences run
 //! at once; each session has its own intra-op thread pool and its own copy of the weights.
+//! Each session keeps the buffer its FP16 inputs are converted into, so a steady stream of
+//! frames allocates none.
 
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::{Mutex, MutexGuard, TryLockError};
 
+use half::f16;
 use ort::session::Session;
 
 use crate::error::{Error, Result};
 
+/// One session and the scratch that goes with it.
+pub(crate) struct SessionSlot {
+    pub(crate) session: Session,
+    /// The point features as f16, for FP16 models (reused from frame to frame).
+    pub(crate) features_f16: Vec<f16>,
+}
+
 /// `k` sessions of one model.
 pub(crate) struct SessionPool {
-    sessions: Vec<Mutex<Session>>,
+    sessions: Vec<Mutex<SessionSlot>>,
     next: AtomicUsize,
 }
 
@@ -32,7 +42,10 @@ impl SessionPool {
             return Err(Error::Internal("session pool needs at least one session".into()));
         }
         Ok(SessionPool {
-            sessions: sessions.into_iter().map(Mutex::new).collect(),
+            sessions: sessions
+                .into_iter()
+                .map(|session| Mutex::new(SessionSlot { session, features_f16: Vec::new() }))
+                .collect(),
             next: AtomicUsize::new(0),
         })
     }
@@ -43,7 +56,7 @@ impl SessionPool {
     }
 
     /// Runs `f` on a free session (waiting for one when all are busy).
-    pub(crate) fn with_session<R>(&self, f: impl FnOnce(&mut Session) -> Result<R>) -> Result<R> {
+    pub(crate) fn with_session<R>(&self, f: impl FnOnce(&mut SessionSlot) -> Result<R>) -> Result<R> {
         let n = self.sessions.len();
         let start = self.next.fetch_add(1, Ordering::Relaxed) % n.max(1);
         for i in 0..n {
@@ -57,7 +70,7 @@ impl SessionPool {
             }
         }
         let slot = self.sessions.get(start).ok_or_else(|| Error::Internal("empty session pool".into()))?;
-        let mut guard: MutexGuard<'_, Session> = slot.lock().unwrap_or_else(|p| p.into_inner());
+        let mut guard: MutexGuard<'_, SessionSlot> = slot.lock().unwrap_or_else(|p| p.into_inner());
         f(&mut guard)
     }
 
@@ -65,6 +78,6 @@ impl SessionPool {
     pub(crate) fn first<R>(&self, f: impl FnOnce(&mut Session) -> R) -> Result<R> {
         let slot = self.sessions.first().ok_or_else(|| Error::Internal("empty session pool".into()))?;
         let mut guard = slot.lock().unwrap_or_else(|p| p.into_inner());
-        Ok(f(&mut guard))
+        Ok(f(&mut guard.session))
     }
 }

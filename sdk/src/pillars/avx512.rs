@@ -14,10 +14,14 @@
 //!    accumulator.
 //! 3. [`write_rows`] builds each kept point's 15 columns in one 512-bit register from the point
 //!    and its cell's `[centroid, count, centre]` (two permutes and a subtraction) and stores
-//!    them with one masked store.
+//!    them with one masked store; for f16 features, converted in the register (round to
+//!    nearest even, as `f16::from_f32`) and stored as 16 halves, the 16th overwritten by the
+//!    next row.
 
 use std::arch::x86_64::*;
 use std::mem::{offset_of, size_of};
+
+use half::f16;
 
 use super::{cell_out_of_range, Binning, CellAccumulator, NUM_POINT_FEATURES};
 use crate::error::{Error, Result};
@@ -320,28 +324,44 @@ pub(super) unsafe fn accumulate(
     (pillars, bad_cell.map_or(Ok(()), |cell| Err(cell_out_of_range(cell, grid))))
 }
 
+/// The element types [`write_rows`] writes (the choice is made at compile time, outside the
+/// loop).
+pub(super) trait RowValue: Copy {
+    /// Whether rows are stored as f16.
+    const HALF: bool;
+}
+
+impl RowValue for f32 {
+    const HALF: bool = false;
+}
+
+impl RowValue for f16 {
+    const HALF: bool = true;
+}
+
 /// Pass 3: writes the 15 columns and the cell index of the first `kept` listed points, from
 /// the point and its cell's finalised accumulator (`sums` = centroid and count, `centre`).
 ///
 /// # Safety
 /// The CPU must have AVX-512 F ([`available`]).
 #[target_feature(enable = "avx512f")]
-pub(super) unsafe fn write_rows(
+pub(super) unsafe fn write_rows<T: RowValue>(
     points_in_ego: &[Point],
     cells: &[CellAccumulator],
     lists: &KeptLists,
     kept: usize,
-    features: &mut [f32],
+    rows: &mut [T],
     cell_index: &mut [i64],
     grid: &GridSpec,
 ) -> Result<()> {
-    if features.len() != kept * NUM_POINT_FEATURES || cell_index.len() != kept {
+    if rows.len() != kept * NUM_POINT_FEATURES || cell_index.len() != kept {
         return Err(Error::Internal(format!(
             "pillar output for {kept} points has {} features and {} cell indices",
-            features.len(),
+            rows.len(),
             cell_index.len()
         )));
     }
+    let (len, rows) = (rows.len(), rows.as_mut_ptr());
     // Lanes 16.. of the permutes are the accumulator: [centroid x, y, z, count, centre x, y, z, 0].
     const ACC: i32 = 16;
     // [x, y, z, i, t, count, x, y, z, centroid x, y, z, x, y, z, -]
@@ -354,7 +374,6 @@ pub(super) unsafe fn write_rows(
     let (Some(src), Some(cell)) = (lists.src.get(..kept), lists.cell.get(..kept)) else {
         return Err(Error::Internal(format!("{kept} kept points, {} listed", lists.src.len())));
     };
-    let rows = features.as_mut_ptr();
     for (i, (&src, &cell)) in src.iter().zip(cell).enumerate() {
         let (Some(p), Some(acc)) = (points_in_ego.get(src as usize), cells.get(cell as usize)) else {
             return Err(Error::Internal(format!(
@@ -376,8 +395,27 @@ pub(super) unsafe fn write_rows(
         let subtrahend = _mm512_maskz_permutexvar_ps(subtracted_lanes, subtracted, acc);
         // x - 0 is x exactly (also for -0.0), so the lanes that copy are exact too.
         let row = _mm512_sub_ps(minuend, subtrahend);
-        // SAFETY: row `i < kept` has 15 slots in `features` (checked above); 15 lanes stored.
-        unsafe { _mm512_mask_storeu_ps(rows.add(i * NUM_POINT_FEATURES), row_lanes, row) };
+        let start = i * NUM_POINT_FEATURES;
+        if T::HALF {
+            let halves = _mm512_cvtps_ph::<{ _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC }>(row);
+            let out = rows.cast::<f16>();
+            // SAFETY: `T` is f16 (`HALF`); row `i < kept` has 15 slots (checked above). When
+            // 16 fit, the 16th is the next row's first, written again with that row; the last
+            // row goes through `last`.
+            unsafe {
+                if start + LANES <= len {
+                    _mm256_storeu_si256(out.add(start).cast(), halves);
+                } else {
+                    let mut last = [f16::ZERO; LANES];
+                    _mm256_storeu_si256(last.as_mut_ptr().cast(), halves);
+                    std::ptr::copy_nonoverlapping(last.as_ptr(), out.add(start), NUM_POINT_FEATURES);
+                }
+            }
+        } else {
+            // SAFETY: `T` is f32 (not `HALF`); row `i < kept` has 15 slots (checked above);
+            // 15 lanes stored.
+            unsafe { _mm512_mask_storeu_ps(rows.cast::<f32>().add(start), row_lanes, row) };
+        }
     }
     // Apart from the rows: two interleaved output streams write much slower than one each.
     for (out, &cell) in cell_index.iter_mut().zip(cell) {
