@@ -193,6 +193,26 @@ const LANES: usize = 8;
 /// # Shapes
 /// - `planes`: `classes` slices of `labels.len()` values each.
 fn softmax_argmax_planes(planes: &mut [&mut [f32]], labels: &mut [u8]) {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU has AVX2 (checked just above).
+        return unsafe { softmax_argmax_planes_avx2(planes, labels) };
+    }
+    softmax_argmax_planes_any(planes, labels)
+}
+
+/// [`softmax_argmax_planes_any`] compiled for AVX2: the blocks of eight pixels become one
+/// 256-bit vector per class. The same IEEE operations lane by lane (nothing is fused), so
+/// the result is bit-identical to the baseline build (tested).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn softmax_argmax_planes_avx2(planes: &mut [&mut [f32]], labels: &mut [u8]) {
+    softmax_argmax_planes_any(planes, labels)
+}
+
+/// The body of [`softmax_argmax_planes`], for whichever target it is compiled into.
+#[inline(always)]
+fn softmax_argmax_planes_any(planes: &mut [&mut [f32]], labels: &mut [u8]) {
     let classes = planes.len();
     let mut block = vec![[0f32; LANES]; classes];
     for (b, label_block) in labels.chunks_mut(LANES).enumerate() {
@@ -281,6 +301,38 @@ mod tests {
         }
         // Equal logits: uniform, tie goes to class 0.
         assert!((m.probabilities()[5] - 1.0 / 3.0).abs() < 1e-6);
+    }
+
+    /// The AVX2 build and the baseline build agree bit for bit, on every partial block too.
+    #[test]
+    fn avx2_and_baseline_softmax_are_bit_identical() {
+        #[cfg(target_arch = "x86_64")]
+        {
+            if !std::arch::is_x86_feature_detected!("avx2") {
+                return;
+            }
+            let mut state = 0x1234_5678_u32;
+            for (classes, cells) in [(4, 7200), (3, 37), (5, 8), (2, 1)] {
+                let logits: Vec<f32> = (0..classes * cells)
+                    .map(|_| {
+                        state = state.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
+                        (state >> 8) as f32 / (1u32 << 24) as f32 * 60.0 - 30.0
+                    })
+                    .collect();
+                let run = |avx2: bool| {
+                    let (mut values, mut labels) = (logits.clone(), vec![0u8; cells]);
+                    let mut planes: Vec<&mut [f32]> = values.chunks_mut(cells).collect();
+                    if avx2 {
+                        // SAFETY: the CPU has AVX2 (checked above).
+                        unsafe { softmax_argmax_planes_avx2(&mut planes, &mut labels) }
+                    } else {
+                        softmax_argmax_planes_any(&mut planes, &mut labels)
+                    }
+                    (values.iter().map(|v| v.to_bits()).collect::<Vec<_>>(), labels)
+                };
+                assert_eq!(run(true), run(false), "{classes} classes, {cells} cells");
+            }
+        }
     }
 
     #[test]
