@@ -32,8 +32,7 @@ fn convert_avx512(src: &[f32], dst: &mut [f16]) {
     for (s, d) in src_chunks.zip(&mut dst_chunks) {
         // SAFETY: `s` holds 16 f32 and `d` 16 f16 (32 bytes); unaligned load and store.
         unsafe {
-            let v = _mm512_loadu_ps(s.as_ptr());
-            let h = _mm512_cvtps_ph::<{ _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC }>(v);
+            let h = crate::simd512::to_f16_nearest(_mm512_loadu_ps(s.as_ptr()));
             _mm256_storeu_si256(d.as_mut_ptr().cast(), h);
         }
     }

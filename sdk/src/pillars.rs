@@ -360,11 +360,16 @@ impl Pillarizer {
         for acc in self.cells.iter_mut().skip(self.binning.first_dummy_cell as usize) {
             *acc = CellAccumulator::default();
         }
-        if result.is_err() {
-            out.features.clear();
-            out.features_f16.clear();
-            out.cell_index.clear();
-            out.num_pillars = 0;
+        match (&result, self.feature_precision) {
+            (Err(_), _) => {
+                out.features.clear();
+                out.features_f16.clear();
+                out.cell_index.clear();
+                out.num_pillars = 0;
+            }
+            // Only the features of this pillarizer's precision are output.
+            (Ok(()), Precision::Fp32) => out.features_f16.clear(),
+            (Ok(()), Precision::Fp16) => out.features.clear(),
         }
         result
     }
@@ -442,25 +447,18 @@ impl Pillarizer {
         self.write_features(points_in_ego, counts.kept, out)?;
         if self.feature_precision == Precision::Fp16 {
             halves::convert_into(&out.features, &mut out.features_f16);
-            out.features.clear();
         }
         Ok(())
     }
 
     /// Between accumulation and the rows, whichever passes run: the centroids, and the output
-    /// buffers sized for the kept points, `rows` the one written (the other left empty).
+    /// buffers sized for the kept points (`rows`: the features buffer the rows are written to).
     fn prepare_rows(&mut self, counts: &BinCounts, rows: Precision, out: &mut Pillars) -> Result<()> {
         self.finalise_centroids(counts.pillars)?;
         let len = counts.kept * NUM_POINT_FEATURES;
         match rows {
-            Precision::Fp32 => {
-                out.features.resize(len, 0.0);
-                out.features_f16.clear();
-            }
-            Precision::Fp16 => {
-                out.features_f16.resize(len, f16::ZERO);
-                out.features.clear();
-            }
+            Precision::Fp32 => out.features.resize(len, 0.0),
+            Precision::Fp16 => out.features_f16.resize(len, f16::ZERO),
         }
         out.cell_index.resize(counts.kept, 0);
         Ok(())

@@ -31,6 +31,14 @@ pub(crate) fn transpose_4x16(a: __m512, b: __m512, c: __m512, d: __m512) -> [__m
     ]
 }
 
+/// Sixteen f32 to sixteen f16 (as `u16` bits in 256 bits), rounded to nearest, ties to even:
+/// exactly `half::f16::from_f32` lane by lane.
+#[inline]
+#[target_feature(enable = "avx512f")]
+pub(crate) fn to_f16_nearest(v: __m512) -> __m256i {
+    _mm512_cvtps_ph::<{ _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC }>(v)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

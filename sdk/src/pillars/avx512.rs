@@ -28,7 +28,7 @@ use super::{cell_out_of_range, Binning, CellAccumulator, NUM_POINT_FEATURES};
 use crate::error::{Error, Result};
 use crate::grid::GridSpec;
 use crate::points::Point;
-use crate::simd512::transpose_4x16;
+use crate::simd512::{to_f16_nearest, transpose_4x16};
 
 /// Points binned together (one 512-bit vector of f32).
 const LANES: usize = 16;
@@ -414,7 +414,7 @@ pub(super) unsafe fn write_rows<T: RowValue>(
         let row = _mm512_sub_ps(minuend, subtrahend);
         let start = i * NUM_POINT_FEATURES;
         if T::HALF {
-            let halves = _mm512_cvtps_ph::<{ _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC }>(row);
+            let halves = to_f16_nearest(row);
             let out = rows.cast::<f16>();
             // SAFETY: `T` is f16 (`HALF`); row `i < kept` has 15 slots (checked above). When
             // 16 fit, the 16th is the next row's first, written again with that row; the last
