@@ -9,14 +9,15 @@
 //!    channels are finite, else masked gathers), bins them and *compresses* the kept ones into
 //!    lists: input index, cell, and the offset from the cell centre as a 16-byte record
 //!    `[dx, dy, dz, 1]`.
-//! 2. [`accumulate`] adds each record to its cell, in input order (one 4-lane addition), and
-//!    then lists the cells in the order they first appear. Dropped points never touch an
-//!    accumulator.
+//! 2. [`accumulate`] adds each record to its cell, in input order (one 4-lane addition),
+//!    overwriting the record with the cell's sums before the addition, and then lists the
+//!    cells in the order they first appear (where that count was 0). Dropped points never touch
+//!    an accumulator.
 //! 3. [`write_rows`] builds each kept point's 15 columns in one 512-bit register from the point
 //!    and its cell's `[centroid, count, centre]` (two permutes and a subtraction) and stores
 //!    them with one masked store; for f16 features, converted in the register (round to
 //!    nearest even, as `f16::from_f32`) and stored as 16 halves, the 16th overwritten by the
-//!    next row. For f32 rows it prefetches the row 16 ahead (for writing) and its cell's
+//!    next row. For f32 rows it prefetches the row 16 ahead and its cell's
 //!    accumulator.
 
 use std::arch::x86_64::*;
@@ -58,9 +59,10 @@ pub(super) struct Delta([f32; 4]);
 pub(super) struct KeptLists {
     src: Vec<u32>,
     cell: Vec<u32>,
+    /// The records [`bin`] writes; [`accumulate`] overwrites each with its cell's sums before
+    /// the point was added (one 16-byte store of what it loaded: a separate list of
+    /// first-in-cell flags, set from a comparison, made the pass 20-25 % slower).
     delta: Vec<Delta>,
-    /// 1 where the point is its cell's first, set by [`accumulate`].
-    first_in_cell: Vec<u8>,
 }
 
 /// What [`bin`] counted.
@@ -88,7 +90,6 @@ pub(super) unsafe fn bin(points_in_ego: &[Point], b: &Binning, lists: &mut KeptL
         lists.src.resize(room, 0);
         lists.cell.resize(room, 0);
         lists.delta.resize(room, Delta::default());
-        lists.first_in_cell.resize(room, 0);
     }
     let lane = _mm512_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15);
     let stride = _mm512_mullo_epi32(lane, _mm512_set1_epi32(POINT_STRIDE));
@@ -285,28 +286,31 @@ pub(super) unsafe fn accumulate(
     kept: usize,
     grid: &GridSpec,
 ) -> (usize, Result<()>) {
-    let KeptLists { cell, delta, first_in_cell, .. } = lists;
+    let KeptLists { cell, delta, .. } = lists;
     let room = kept + LANES;
-    if cell.len() < room || delta.len() < room || first_in_cell.len() < room {
+    if cell.len() < room || delta.len() < room {
         return (0, Err(Error::Internal(format!("{kept} kept points, {} listed", cell.len()))));
     }
     let mut bad_cell = None;
-    let points = cell.iter().zip(delta.iter()).zip(first_in_cell.iter_mut()).take(kept);
-    for ((&cell, delta), first) in points {
+    for (&cell, record) in cell.iter().zip(delta.iter_mut()).take(kept) {
         let Some(acc) = cells.get_mut(cell as usize) else {
             bad_cell = Some(cell as usize);
-            *first = 0;
+            record.0 = [0.0, 0.0, 0.0, 1.0];
             continue;
         };
         let [x, y, z, n] = acc.sums;
-        let [dx, dy, dz, one] = delta.0;
+        let [dx, dy, dz, one] = record.0;
         acc.sums = [x + dx, y + dy, z + dz, n + one];
-        *first = (n == 0.0) as u8;
+        // The record, read, now keeps the cell's sums before the point: a count of 0 marks
+        // the cell's first point.
+        record.0 = [x, y, z, n];
     }
     if touched.len() < room {
         touched.resize(room, 0);
     }
-    let (cell, first_in_cell, touched) = (cell.as_ptr(), first_in_cell.as_ptr(), touched.as_mut_ptr());
+    let (cell, records, touched) = (cell.as_ptr(), delta.as_ptr() as *const f32, touched.as_mut_ptr());
+    // The count lanes of four records in each of two vectors.
+    let count_lanes = _mm512_setr_epi32(3, 7, 11, 15, 19, 23, 27, 31, 3, 7, 11, 15, 19, 23, 27, 31);
     let mut pillars = 0usize;
     let mut i = 0usize;
     while i < kept {
@@ -314,8 +318,12 @@ pub(super) unsafe fn accumulate(
         // SAFETY: the lists have `kept + LANES` slots (checked above), `touched` too, and
         // `pillars <= i`.
         unsafe {
-            let flags = _mm512_cvtepu8_epi32(_mm_loadu_si128(first_in_cell.add(i) as *const __m128i));
-            let first = _mm512_mask_test_epi32_mask(valid, flags, flags);
+            let r = records.add(4 * i);
+            let low = _mm512_permutex2var_ps(_mm512_loadu_ps(r), count_lanes, _mm512_loadu_ps(r.add(16)));
+            let high =
+                _mm512_permutex2var_ps(_mm512_loadu_ps(r.add(32)), count_lanes, _mm512_loadu_ps(r.add(48)));
+            let counts_before = _mm512_shuffle_f32x4::<0b01_00_01_00>(low, high);
+            let first = _mm512_mask_cmp_ps_mask::<_CMP_EQ_OQ>(valid, counts_before, _mm512_setzero_ps());
             let cells = _mm512_loadu_si512(cell.add(i) as *const _);
             _mm512_storeu_si512(touched.add(pillars) as *mut _, _mm512_maskz_compress_epi32(first, cells));
             pillars += first.count_ones() as usize;
@@ -323,6 +331,18 @@ pub(super) unsafe fn accumulate(
         i += LANES;
     }
     (pillars, bad_cell.map_or(Ok(()), |cell| Err(cell_out_of_range(cell, grid))))
+}
+
+/// The error of a listed point outside the input or the grid (apart, and by value: formatting
+/// it in the loop made the compiler store `src` and `cell` on the stack for every row).
+#[cold]
+#[inline(never)]
+fn kept_point_out_of_range(src: u32, cell: u32, points: usize, grid: &GridSpec) -> Error {
+    Error::Internal(format!(
+        "kept point {src} in cell {cell}: past the {points} input points or outside the {} x {} grid",
+        grid.rows(),
+        grid.cols()
+    ))
 }
 
 /// The element types [`write_rows`] writes (the choice is made at compile time, outside the
@@ -380,9 +400,11 @@ pub(super) unsafe fn write_rows<T: RowValue>(
     };
     for (i, (&src, &cell)) in src.iter().zip(cell).enumerate() {
         // f32 rows: each row is about one cache line. Asking for the line of the row
-        // `PREFETCH_ROWS` ahead (for writing) and for its cell's accumulator took 10-15 % off
-        // the pass, on warm caches and after a model run alike; for f16 rows (half a line) it
-        // measured nothing or worse, so they go without.
+        // `PREFETCH_ROWS` ahead and for its cell's accumulator took 10-15 % off the pass, on
+        // warm caches and after a model run alike; for f16 rows (half a line) it measured
+        // nothing or worse, so they go without. (`_MM_HINT_ET0` compiles to `prefetcht0`
+        // without the unstable `prfchw` feature; a `prefetchw` through `asm!` measured the
+        // same.)
         if !T::HALF && i + PREFETCH_ROWS < kept {
             if let Some(ahead) = lists.cell.get(i + PREFETCH_ROWS).and_then(|&c| cells.get(c as usize)) {
                 _mm_prefetch::<_MM_HINT_T0>(ahead as *const CellAccumulator as *const i8);
@@ -393,12 +415,7 @@ pub(super) unsafe fn write_rows<T: RowValue>(
             _mm_prefetch::<_MM_HINT_ET0>(row_ahead as *const i8);
         }
         let (Some(p), Some(acc)) = (points_in_ego.get(src as usize), cells.get(cell as usize)) else {
-            return Err(Error::Internal(format!(
-                "kept point {src} in cell {cell}: past the {} input points or outside the {} x {} grid",
-                points_in_ego.len(),
-                grid.rows(),
-                grid.cols()
-            )));
+            return Err(kept_point_out_of_range(src, cell, points_in_ego.len(), grid));
         };
         // SAFETY: five lanes of `p` are read (the rest masked off); the accumulator is 32
         // aligned bytes.
