@@ -352,7 +352,11 @@ impl Pillarizer {
         out.reset_counts(points_in_ego.len());
         let result = self.pillarize(points_in_ego, out);
         // Leave every accumulator at zero for the next run, whatever happened.
-        for &cell in self.touched.iter().take(out.num_pillars) {
+        let touched = self.touched.get(..out.num_pillars).unwrap_or_default();
+        for (k, &cell) in touched.iter().enumerate() {
+            if let Some(&ahead) = touched.get(k + PREFETCH_CELLS) {
+                prefetch(self.cells.get(ahead as usize));
+            }
             if let Some(acc) = self.cells.get_mut(cell as usize) {
                 *acc = CellAccumulator::default();
             }
@@ -493,7 +497,11 @@ impl Pillarizer {
         let grid = &self.grid;
         let cols = self.binning.cols;
         let z_centre_m = self.binning.z_centre_m;
-        for &cell in self.touched.get(..pillars).unwrap_or_default() {
+        let touched = self.touched.get(..pillars).unwrap_or_default();
+        for (k, &cell) in touched.iter().enumerate() {
+            if let Some(&ahead) = touched.get(k + PREFETCH_CELLS) {
+                prefetch(self.cells.get(ahead as usize));
+            }
             // u32 division (the grid has fewer than 2^26 cells): a 64-bit one costs several
             // times more on some CPUs.
             let (Some(acc), Some(row), Some(col)) =
@@ -675,6 +683,25 @@ fn check_point_count(points_in_ego: &[Point]) -> Result<()> {
         )));
     }
     Ok(())
+}
+
+/// How many listed cells ahead the passes over the touched cells prefetch.
+const PREFETCH_CELLS: usize = 16;
+
+/// Asks for the cache line of `acc` (nothing where the CPU has no prefetch instruction).
+#[inline(always)]
+fn prefetch(acc: Option<&CellAccumulator>) {
+    #[cfg(target_arch = "x86_64")]
+    if let Some(acc) = acc {
+        // SAFETY: SSE is part of x86_64; a prefetch reads nothing and never faults.
+        unsafe {
+            std::arch::x86_64::_mm_prefetch::<{ std::arch::x86_64::_MM_HINT_T0 }>(
+                acc as *const CellAccumulator as *const i8,
+            )
+        };
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = acc;
 }
 
 fn cell_out_of_range(cell: usize, grid: &GridSpec) -> Error {
