@@ -155,14 +155,19 @@ mod tests {
 
     #[test]
     fn the_position_channels_make_the_output_position_dependent() {
-        // Constant inputs: without the position channels every cell would get the same value
-        // (up to the zero padding at the border); the interior must vary with position.
+        // Constant inputs: without the position channels every interior cell would compute
+        // exactly the same sums (bit-identical values). A zero camera feature leaves the
+        // residual out, so no difference is rounded away against it; all channels count, as
+        // the weights are random (one channel compared with a fixed tolerance, after a
+        // residual of 1, failed now and then).
         let device = Device::flex();
         let fusion = Pgf2mConfig::new().with_camera_channels(4).with_lidar_channels(4).init(&device).unwrap();
-        let out =
-            fusion.forward(Tensor::ones([1, 4, 8, 8], &device), Tensor::ones([1, 4, 8, 8], &device)).unwrap();
+        let out = fusion
+            .forward(Tensor::zeros([1, 4, 8, 8], &device), Tensor::ones([1, 4, 8, 8], &device))
+            .unwrap();
         let v = out.into_data().try_into_vec_as::<f32>().unwrap();
-        let (a, b) = (v[2 * 8 + 2], v[5 * 8 + 5]);
-        assert!((a - b).abs() > 1e-4, "interior cells equal: {a} vs {b}");
+        let largest_difference =
+            (0..4).map(|c| (v[c * 64 + 2 * 8 + 2] - v[c * 64 + 5 * 8 + 5]).abs()).fold(0.0f32, f32::max);
+        assert!(largest_difference > 1e-6, "interior cells (2, 2) and (5, 5) equal in every channel: {v:?}");
     }
 }
