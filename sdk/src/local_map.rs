@@ -200,8 +200,8 @@ fn softmax_argmax_in_place(values: &mut [f32], labels: &mut [u8], classes: usize
 
 /// Pixels a [`softmax_argmax_planes`] step computes together (SIMD over pixels): four 512-bit
 /// vectors per class, eight 256-bit ones. Blocks of eight pixels (one 256-bit vector) spent
-/// more on each block's copies and loops over the classes than on the arithmetic: 64 took a
-/// third off the edge grid's softmax.
+/// much of their time on each block's copies and loops over the classes: 64 took 15 % off the
+/// edge grid's softmax in the AVX2 build.
 const LANES: usize = 64;
 
 /// Softmax and argmax of the pixels of `labels`, whose logits (probabilities out) are the
