@@ -354,9 +354,7 @@ impl Pillarizer {
         // Leave every accumulator at zero for the next run, whatever happened.
         let touched = self.touched.get(..out.num_pillars).unwrap_or_default();
         for (k, &cell) in touched.iter().enumerate() {
-            if let Some(&ahead) = touched.get(k + PREFETCH_CELLS) {
-                prefetch(self.cells.get(ahead as usize));
-            }
+            prefetch_cell_ahead(&self.cells, touched, k);
             if let Some(acc) = self.cells.get_mut(cell as usize) {
                 *acc = CellAccumulator::default();
             }
@@ -499,9 +497,7 @@ impl Pillarizer {
         let z_centre_m = self.binning.z_centre_m;
         let touched = self.touched.get(..pillars).unwrap_or_default();
         for (k, &cell) in touched.iter().enumerate() {
-            if let Some(&ahead) = touched.get(k + PREFETCH_CELLS) {
-                prefetch(self.cells.get(ahead as usize));
-            }
+            prefetch_cell_ahead(&self.cells, touched, k);
             // u32 division (the grid has fewer than 2^26 cells): a 64-bit one costs several
             // times more on some CPUs.
             let (Some(acc), Some(row), Some(col)) =
@@ -688,9 +684,12 @@ fn check_point_count(points_in_ego: &[Point]) -> Result<()> {
 /// How many listed cells ahead the passes over the touched cells prefetch.
 const PREFETCH_CELLS: usize = 16;
 
-/// Asks for the cache line of `acc` (nothing where the CPU has no prefetch instruction).
+/// In a pass over the touched cells at `touched[k]`: asks for the cache line of the cell
+/// [`PREFETCH_CELLS`] further on (nothing past the end, or where the CPU has no prefetch
+/// instruction).
 #[inline(always)]
-fn prefetch(acc: Option<&CellAccumulator>) {
+fn prefetch_cell_ahead(cells: &[CellAccumulator], touched: &[u32], k: usize) {
+    let acc = touched.get(k + PREFETCH_CELLS).and_then(|&cell| cells.get(cell as usize));
     #[cfg(target_arch = "x86_64")]
     if let Some(acc) = acc {
         // SAFETY: SSE is part of x86_64; a prefetch reads nothing and never faults.

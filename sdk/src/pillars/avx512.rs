@@ -402,9 +402,9 @@ pub(super) unsafe fn write_rows<T: RowValue>(
         // f32 rows: each row is about one cache line. Asking for the line of the row
         // `PREFETCH_ROWS` ahead and for its cell's accumulator took 10-15 % off the pass, on
         // warm caches and after a model run alike; for f16 rows (half a line) it measured
-        // nothing or worse, so they go without. (`_MM_HINT_ET0` compiles to `prefetcht0`
-        // without the unstable `prfchw` feature; a `prefetchw` through `asm!` measured the
-        // same.)
+        // nothing or worse, so they go without. A read prefetch (`prefetchw`, for writing,
+        // through `asm!` measured the same; `_MM_HINT_ET0` needs the unstable `prfchw`
+        // feature and compiles to this one without it).
         if !T::HALF && i + PREFETCH_ROWS < kept {
             if let Some(ahead) = lists.cell.get(i + PREFETCH_ROWS).and_then(|&c| cells.get(c as usize)) {
                 _mm_prefetch::<_MM_HINT_T0>(ahead as *const CellAccumulator as *const i8);
@@ -412,7 +412,7 @@ pub(super) unsafe fn write_rows<T: RowValue>(
             // SAFETY: row `i + PREFETCH_ROWS < kept` is inside `rows` (a prefetch never faults
             // anyway).
             let row_ahead = unsafe { rows.cast::<f32>().add((i + PREFETCH_ROWS) * NUM_POINT_FEATURES) };
-            _mm_prefetch::<_MM_HINT_ET0>(row_ahead as *const i8);
+            _mm_prefetch::<_MM_HINT_T0>(row_ahead as *const i8);
         }
         let (Some(p), Some(acc)) = (points_in_ego.get(src as usize), cells.get(cell as usize)) else {
             return Err(kept_point_out_of_range(src, cell, points_in_ego.len(), grid));
