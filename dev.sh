@@ -11,7 +11,10 @@ case "$cmd" in
     # generate -> train (teacher + distillation) -> export FP32/FP16 -> SDK FP16 over the
     # validation scene -> global map; each stage cached in the output folder (default out/demo).
     scripts/provision-ort.sh
-    cargo build --release --locked -p lidar2map-cli
+    # The test command's build, to the letter: one feature resolution for both commands, so
+    # neither rebuilds what the other built (`-p lidar2map-cli` alone resolves other features
+    # of Burn's graph than `--workspace --all-targets` and rebuilt it).
+    cargo build --release --locked --workspace --all-targets
     target/release/lidar2map demo "$@"
     ;;
   test)

@@ -297,7 +297,7 @@ typedef struct l2m_engine_info_t {
    */
   float min_distance_m;
   /**
-   * `L2M_PRECISION_FP32` or `L2M_PRECISION_FP16`.
+   * `L2M_PRECISION_FP32`, `L2M_PRECISION_FP16` or `L2M_PRECISION_INT8`.
    */
   l2m_precision_t precision;
   /**
@@ -520,6 +520,11 @@ typedef struct l2m_local_map_info_t {
  * 16-bit float tensors (the engine converts to and from `float` at the boundary).
  */
 #define L2M_PRECISION_FP16 2
+
+/**
+ * int8 weights and uint8 activations inside a QDQ graph (`float` inputs and outputs).
+ */
+#define L2M_PRECISION_INT8 3
 
 #ifdef __cplusplus
 extern "C" {

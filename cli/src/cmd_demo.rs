@@ -22,10 +22,11 @@ use lidar2map::{Error, Result};
 use lidar2map_export::data::nuscenes::NuScenesDataset;
 use lidar2map_export::data::split::split_scenes;
 use lidar2map_export::data::synth::{generate, GenerateConfig};
+use lidar2map_export::onnx::int8::Int8Options;
 use lidar2map_export::onnx::write_atomic;
-use lidar2map_export::train::{prepare_dataset, train, RunOptions, TrainConfig};
+use lidar2map_export::train::{prepare_dataset, train, DatasetRecord, RunOptions, TrainConfig};
 
-use crate::cmd_export::export_run;
+use crate::cmd_export::{export_run, write_int8, Int8Request};
 use crate::cmd_map::DEFAULT_MAX_RANGE_M;
 use crate::scene::{class_ious, run_scene, write_scene_map, SceneOptions};
 use crate::stage::{Stage, Stamp};
@@ -186,6 +187,8 @@ fn stage_train(args: &DemoArgs, out: &Path, data: &Stamp, rows: &mut Vec<Row>) -
         if resume { " (resuming)" } else { "" }
     );
     let set = prepare_dataset(&out.join("data"), VERSION, &config, &dir.join("prepared"))?;
+    DatasetRecord { data: out.join("data"), version: VERSION.into(), cache: dir.join("prepared") }
+        .write(&dir)?;
     let options = RunOptions { run_dir: dir.clone(), resume, steps: None, stop_after: None, progress: true };
     train(&config, &set, &options)?;
     let stamp = stage.complete(
@@ -204,7 +207,7 @@ fn stage_export(out: &Path, trained: &Stamp, rows: &mut Vec<Row>) -> Result<Stam
     let dir = out.join("model");
     let stage = Stage::new("export", dir.join("stage.json"));
     let inputs = serde_json::json!({ "train": trained.id });
-    let outputs = ["student.fp32.onnx", "student.fp16.onnx"];
+    let outputs = ["student.fp32.onnx", "student.fp16.onnx", "student.int8.onnx"];
     let sizes = |dir: &Path| {
         outputs
             .iter()
@@ -218,10 +221,17 @@ fn stage_export(out: &Path, trained: &Stamp, rows: &mut Vec<Row>) -> Result<Stam
         rows.push(Row { stage: "export", cached: true, seconds: stamp.seconds, result: sizes(&dir) });
         return Ok(stamp);
     }
-    println!("[3/4] export: FP32 and FP16 ONNX");
+    println!("[3/4] export: FP32, FP16 and INT8 ONNX (INT8 calibrated on the training frames)");
     let t = Instant::now();
     remove_dir(&dir)?;
-    export_run(&out.join("train"), &dir)?;
+    let run_dir = out.join("train");
+    let (exported, train_config) = export_run(&run_dir, &dir)?;
+    let request = Int8Request {
+        calibration: None,
+        frames: 64,
+        options: Int8Options { progress: true, ..Default::default() },
+    };
+    write_int8(&exported, &train_config, Some(&run_dir), &request)?;
     let stamp = stage.complete(&inputs, &outputs, t.elapsed().as_secs_f64())?;
     rows.push(Row { stage: "export", cached: false, seconds: stamp.seconds, result: sizes(&dir) });
     Ok(stamp)
@@ -244,9 +254,10 @@ fn stage_evaluate(
         let m: serde_json::Value =
             serde_json::from_str(&text).map_err(|e| Error::format(&path, e.to_string()))?;
         Ok(format!(
-            "mIoU FP16 {:.1} %, FP32 {:.1} %, fused {:.1} %; {:.0} FPS (FP16)",
+            "mIoU FP16 {:.1} %, FP32 {:.1} %, INT8 {:.1} %, fused {:.1} %; {:.0} FPS (FP16)",
             100.0 * m["student_fp16"]["miou"].as_f64().unwrap_or(0.0),
             100.0 * m["student_fp32"]["miou"].as_f64().unwrap_or(0.0),
+            100.0 * m["student_int8"]["miou"].as_f64().unwrap_or(0.0),
             100.0 * m["global_map"]["fused"]["miou"].as_f64().unwrap_or(0.0),
             m["fps"]["fp16_engine"].as_f64().unwrap_or(0.0)
         ))
@@ -274,10 +285,10 @@ fn stage_evaluate(
         }
         b.commit()
     };
-    let (fp32, fp16) = (engine("fp32")?, engine("fp16")?);
+    let (fp32, fp16, int8) = (engine("fp32")?, engine("fp16")?, engine("int8")?);
     let classes = fp16.meta().classes.clone();
-    let mut pooled = [IouAccumulator::new(classes.len()), IouAccumulator::new(classes.len())];
-    let mut fps = [0.0f64; 2];
+    let mut pooled = [(); 3].map(|_| IouAccumulator::new(classes.len()));
+    let mut fps = [0.0f64; 3];
     let mut frames_json = Vec::new();
     let mut fused = None;
     for scene in &split.val {
@@ -288,9 +299,11 @@ fn stage_evaluate(
             clamp: None,
             max_range_m: Some(DEFAULT_MAX_RANGE_M),
         };
-        let r32 = run_scene(&fp32, &dataset, scene, &plain)?;
-        pooled[0].merge(&r32.single_frame_counts)?;
-        fps[0] += r32.engine_fps / split.val.len() as f64;
+        for (k, engine) in [(0, &fp32), (2, &int8)] {
+            let r = run_scene(engine, &dataset, scene, &plain)?;
+            pooled[k].merge(&r.single_frame_counts)?;
+            fps[k] += r.engine_fps / split.val.len() as f64;
+        }
         let frames_dir = out.join("frames").join(scene);
         let with_pictures = SceneOptions { frames_dir: Some(frames_dir.clone()), ..plain };
         let r16 = run_scene(&fp16, &dataset, scene, &with_pictures)?;
@@ -310,7 +323,7 @@ fn stage_evaluate(
     }
     let mut fused = fused.ok_or_else(|| Error::Internal("validation scene not mapped".into()))?;
     write_scene_map(&mut fused, &map_scene, out)?;
-    let (r32, r16) = (pooled[0].report(), pooled[1].report());
+    let [r32, r16, r8] = pooled.map(|p| p.report());
     let train_metrics = std::fs::read_to_string(out.join("train").join("metrics.json")).unwrap_or_default();
     let burn_validation: serde_json::Value = serde_json::from_str::<serde_json::Value>(&train_metrics)
         .ok()
@@ -322,7 +335,9 @@ fn stage_evaluate(
         "validation_keyframes": r16.frames,
         "student_fp32": r32,
         "student_fp16": r16,
+        "student_int8": r8,
         "fp16_minus_fp32_miou": r16.miou - r32.miou,
+        "int8_minus_fp32_miou": r8.miou - r32.miou,
         "burn_validation_at_end_of_training": burn_validation,
         "global_map": {
             "scene": map_scene,
@@ -337,6 +352,7 @@ fn stage_evaluate(
         "fps": {
             "fp32_engine": fps[0],
             "fp16_engine": fps[1],
+            "int8_engine": fps[2],
             "fuse": fused.fuse_fps,
             "note": "engine = pillarization + ONNX Runtime + softmax/argmax per keyframe, this machine",
         },

@@ -1,19 +1,26 @@
 //! `lidar2map export`: writes `student.fp32.onnx`, `student.fp16.onnx` and
-//! `student.config.json` for a preset or a saved configuration.
+//! `student.config.json` for a preset or a saved configuration, and with `--int8`
+//! `student.int8.onnx`, calibrated on a run's training frames or on `--calibration DATA`.
 
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
+use lidar2map::engine::Engine;
 use lidar2map::{Error, Result};
 use lidar2map_export::model::params::trainable_params;
 use lidar2map_export::model::StudentConfig;
+use lidar2map_export::onnx::compare::compare_engines;
+use lidar2map_export::onnx::int8::{Int8Options, RangeMethod};
 use lidar2map_export::onnx::{
-    export_student, export_with_config, meta_for, untrained_student, write_atomic, ExportedModels,
-    CONFIG_FILE,
+    calibration_frames, export_int8, export_student, export_with_config, meta_for, untrained_student,
+    write_atomic, ExportedModels, CONFIG_FILE,
 };
 use lidar2map_export::train::checkpoint::load_student;
+use lidar2map_export::train::{prepare_dataset, DatasetRecord, TrainConfig};
+
+use crate::cmd_train::find_version;
 
 /// Arguments of `lidar2map export`.
 #[derive(Debug, Args)]
@@ -37,16 +44,83 @@ pub struct ExportArgs {
     /// Output folder.
     #[arg(long)]
     pub out: PathBuf,
+    /// Also write `student.int8.onnx` (QDQ: int8 weights per channel, uint8 activations),
+    /// calibrated in ONNX Runtime on the run's training frames (or `--calibration`).
+    #[arg(long)]
+    pub int8: bool,
+    /// Calibrate on the training frames of this dataset (nuScenes layout) instead of the
+    /// run's own; required for `--untrained --int8`.
+    #[arg(long, requires = "int8")]
+    pub calibration: Option<PathBuf>,
+    /// Calibration frames at most, spread evenly over the training frames.
+    #[arg(long, default_value_t = 64, requires = "int8")]
+    pub calibration_frames: usize,
+    /// Activation range method: minmax, percentile (99.99) or percentile-<p>.
+    #[arg(long, default_value = "percentile-99.99", requires = "int8")]
+    pub calibration_method: String,
+    /// Keep the first BEV convolution (on the pillar map) in float32.
+    #[arg(long, requires = "int8")]
+    pub keep_first_conv: bool,
+    /// Quantize the head's last convolution (the logits) too; by default it stays float32.
+    #[arg(long, requires = "int8")]
+    pub quantize_last_conv: bool,
+}
+
+/// What `--int8` asks for.
+#[derive(Clone, Debug)]
+pub struct Int8Request {
+    /// A dataset to calibrate on instead of the run's own.
+    pub calibration: Option<PathBuf>,
+    /// Calibration frames at most.
+    pub frames: usize,
+    /// What to quantize and how.
+    pub options: Int8Options,
+}
+
+impl Int8Request {
+    /// The request of `args`, `None` without `--int8`.
+    pub fn of(args: &ExportArgs) -> Result<Option<Int8Request>> {
+        if !args.int8 {
+            return Ok(None);
+        }
+        if args.calibration_frames == 0 {
+            return Err(Error::InvalidArgument(
+                "export --calibration-frames: expected at least 1, found 0".into(),
+            ));
+        }
+        Ok(Some(Int8Request {
+            calibration: args.calibration.clone(),
+            frames: args.calibration_frames,
+            options: Int8Options {
+                method: RangeMethod::parse(&args.calibration_method)?,
+                keep_first_conv: args.keep_first_conv,
+                keep_last_conv: !args.quantize_last_conv,
+                threads: None,
+                progress: true,
+            },
+        }))
+    }
 }
 
 /// Runs the export.
 pub fn run(args: &ExportArgs) -> Result<()> {
+    let int8 = Int8Request::of(args)?;
     if let Some(run_dir) = &args.run {
-        return export_run(run_dir, &args.out).map(|_| ());
+        let (exported, train_config) = export_run(run_dir, &args.out)?;
+        if let Some(request) = &int8 {
+            write_int8(&exported, &train_config, Some(run_dir), request)?;
+        }
+        return Ok(());
     }
     if !args.untrained {
         return Err(Error::InvalidArgument(
             "export: pass --run RUN_DIR (a trained checkpoint) or --untrained".into(),
+        ));
+    }
+    if int8.as_ref().is_some_and(|r| r.calibration.is_none()) {
+        return Err(Error::InvalidArgument(
+            "export --untrained --int8: pass --calibration DATA (an untrained export has no training frames)"
+                .into(),
         ));
     }
     let config = match &args.config {
@@ -78,12 +152,77 @@ pub fn run(args: &ExportArgs) -> Result<()> {
         out.fp16.display(),
         size(&out.fp16)
     );
+    if let Some(request) = &int8 {
+        // No teacher: the calibration frames need no camera images.
+        let train_config = TrainConfig::around(config, TrainConfig::cpu_demo().teacher.camera, 0);
+        write_int8(&out, &train_config, None, request)?;
+    }
     Ok(())
 }
 
+/// Calibrates and writes `student.int8.onnx` beside `exported.fp32`: on the training frames
+/// of `request.calibration`, else of the dataset recorded in `run_dir` (`dataset.json`).
+pub fn write_int8(
+    exported: &ExportedModels,
+    train_config: &TrainConfig,
+    run_dir: Option<&std::path::Path>,
+    request: &Int8Request,
+) -> Result<PathBuf> {
+    let out_dir = exported.fp32.parent().unwrap_or(std::path::Path::new("."));
+    let record = match (&request.calibration, run_dir) {
+        (Some(data), _) => DatasetRecord {
+            data: data.clone(),
+            version: find_version(data, None)?,
+            cache: run_dir.map_or_else(|| out_dir.join("prepared"), |r| r.join("prepared")),
+        },
+        (None, Some(run)) => DatasetRecord::read(run).map_err(|e| {
+            Error::InvalidArgument(format!(
+                "export --int8: the run {} does not say what it was trained on ({e}); pass --calibration DATA",
+                run.display()
+            ))
+        })?,
+        (None, None) => {
+            return Err(Error::InvalidArgument("export --int8: pass --calibration DATA".into()));
+        }
+    };
+    let start = Instant::now();
+    let set = prepare_dataset(&record.data, &record.version, train_config, &record.cache)?;
+    let frames = calibration_frames(&set.train, request.frames);
+    let source = format!("{} ({}, training frames)", record.data.display(), record.version);
+    let (path, report) = export_int8(&exported.fp32, &frames, &source, &request.options, out_dir)?;
+    println!(
+        "  {} ({} bytes): {} of {} convolutions int8, {} activations uint8, {} batch norms folded; \
+         calibrated on {} frames ({}) in {:.1} s",
+        path.display(),
+        std::fs::metadata(&path).map(|m| m.len()).unwrap_or(0),
+        report.quantized_convs,
+        report.quantized_convs + report.float_convs,
+        report.quantized_tensors,
+        report.folded_batch_norms,
+        report.frames,
+        request.options.method.name(),
+        start.elapsed().as_secs_f64()
+    );
+    let (judged, which) =
+        if set.val.is_empty() { (&set.train, "training") } else { (&set.val, "validation") };
+    let fp32 = Engine::builder(&exported.fp32).commit()?;
+    let int8 = Engine::builder(&path).commit()?;
+    let c = compare_engines(&fp32, &int8, judged)?;
+    println!(
+        "  INT8 vs FP32 on {} {which} frames: label agreement {:.2} %, mIoU {:.1} % vs {:.1} % ({:+.1} points)",
+        c.frames,
+        100.0 * c.label_agreement,
+        100.0 * c.candidate.miou,
+        100.0 * c.reference.miou,
+        100.0 * (c.candidate.miou - c.reference.miou)
+    );
+    Ok(path)
+}
+
 /// Exports the student of a run's newest checkpoint, with the training configuration in the
-/// metadata and the student configuration beside the models.
-pub fn export_run(run_dir: &std::path::Path, out: &std::path::Path) -> Result<ExportedModels> {
+/// metadata and the student configuration beside the models; returns the files and the
+/// run's training configuration.
+pub fn export_run(run_dir: &std::path::Path, out: &std::path::Path) -> Result<(ExportedModels, TrainConfig)> {
     let start = Instant::now();
     let (train_config, student, checkpoint) = load_student(run_dir)?;
     let mut meta = meta_for(&train_config.student, &checkpoint);
@@ -102,5 +241,5 @@ pub fn export_run(run_dir: &std::path::Path, out: &std::path::Path) -> Result<Ex
         exported.fp32.display(),
         exported.fp16.display()
     );
-    Ok(exported)
+    Ok((exported, train_config))
 }

@@ -7,7 +7,9 @@ use std::time::Instant;
 use clap::Args;
 use lidar2map::{Error, Result};
 use lidar2map_export::train::summary::summarize;
-use lidar2map_export::train::{prepare_dataset, train, Distillation, RunOptions, TrainConfig, TRAIN_PRESETS};
+use lidar2map_export::train::{
+    prepare_dataset, train, DatasetRecord, Distillation, RunOptions, TrainConfig, TRAIN_PRESETS,
+};
 
 /// Arguments of `lidar2map train`.
 #[derive(Debug, Args)]
@@ -150,6 +152,7 @@ pub fn run(args: &TrainArgs) -> Result<()> {
     let cache = args.cache.clone().unwrap_or_else(|| out.join("prepared"));
     let start = Instant::now();
     let set = prepare_dataset(data, &version, &config, &cache)?;
+    DatasetRecord { data: data.clone(), version: version.clone(), cache: cache.clone() }.write(out)?;
     println!(
         "prepared {} training and {} validation keyframes in {:.1} s (cache {})",
         set.train.len(),

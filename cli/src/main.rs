@@ -4,8 +4,8 @@ use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
 
+mod bench;
 mod cmd_ablate;
-mod cmd_bench;
 mod cmd_demo;
 mod cmd_export;
 mod cmd_generate;
@@ -41,7 +41,7 @@ enum Command {
     /// Map one scene: the model over its keyframes, fused into a global map (tiles + PNG).
     Map(cmd_map::MapArgs),
     /// Measure frames per second, per-stage time and SDK overhead of a model.
-    Bench(cmd_bench::BenchArgs),
+    Bench(bench::BenchArgs),
 }
 
 fn main() -> ExitCode {
@@ -54,7 +54,7 @@ fn main() -> ExitCode {
         Command::Export(args) => cmd_export::run(&args),
         Command::Infer(args) => cmd_infer::run(&args),
         Command::Map(args) => cmd_map::run(&args),
-        Command::Bench(args) => cmd_bench::run(&args),
+        Command::Bench(args) => bench::run(&args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -34,6 +34,8 @@ pub const L2M_PRECISION_ANY: l2m_precision_t = 0;
 pub const L2M_PRECISION_FP32: l2m_precision_t = 1;
 /// 16-bit float tensors (the engine converts to and from `float` at the boundary).
 pub const L2M_PRECISION_FP16: l2m_precision_t = 2;
+/// int8 weights and uint8 activations inside a QDQ graph (`float` inputs and outputs).
+pub const L2M_PRECISION_INT8: l2m_precision_t = 3;
 
 /// Options of [`l2m_engine_create`]. Start from [`l2m_engine_options_default`] and change
 /// fields; zero means "the default" for the numeric fields.
@@ -131,7 +133,7 @@ pub struct l2m_engine_info_t {
     pub max_points: u32,
     /// Points nearer than this to the sensor were skipped in training, metres.
     pub min_distance_m: f32,
-    /// `L2M_PRECISION_FP32` or `L2M_PRECISION_FP16`.
+    /// `L2M_PRECISION_FP32`, `L2M_PRECISION_FP16` or `L2M_PRECISION_INT8`.
     pub precision: l2m_precision_t,
     /// The provider in use (`L2M_PROVIDER_CPU` after a fallback).
     pub provider: l2m_provider_t,
@@ -163,6 +165,7 @@ fn precision_code(p: Precision) -> l2m_precision_t {
     match p {
         Precision::Fp32 => L2M_PRECISION_FP32,
         Precision::Fp16 => L2M_PRECISION_FP16,
+        Precision::Int8 => L2M_PRECISION_INT8,
     }
 }
 
@@ -219,10 +222,13 @@ fn create_impl(path: PathBuf, options: &l2m_engine_options_t) -> FfiResult<l2m_e
         L2M_PRECISION_ANY => None,
         L2M_PRECISION_FP32 => Some(Precision::Fp32),
         L2M_PRECISION_FP16 => Some(Precision::Fp16),
+        L2M_PRECISION_INT8 => Some(Precision::Int8),
         other => {
             return Err(FfiError::invalid(
                 F,
-                format!("options->precision: expected 0 (any), 1 (fp32) or 2 (fp16), found {other}"),
+                format!(
+                    "options->precision: expected 0 (any), 1 (fp32), 2 (fp16) or 3 (int8), found {other}"
+                ),
             ))
         }
     };

@@ -6,11 +6,16 @@
 //! # Graph contract
 //! | name | kind | type | shape |
 //! |---|---|---|---|
-//! | [`INPUT_POINT_FEATURES`] | input | f32 or f16 (per precision) | `[N, 15]`, N dynamic |
+//! | [`INPUT_POINT_FEATURES`] | input | f32 or f16 ([`Precision::io`]) | `[N, 15]`, N dynamic |
 //! | [`INPUT_POINT_CELL_INDEX`] | input | i64 | `[N, 1]`, flat cell index `row * cols + col` |
-//! | [`OUTPUT_LOGITS`] | output | f32 or f16 (per precision) | `[1, classes, rows, cols]` |
+//! | [`OUTPUT_LOGITS`] | output | f32 or f16 ([`Precision::io`]) | `[1, classes, rows, cols]` |
 //!
 //! Softmax is applied by the SDK (the exporter has no Softmax).
+//!
+//! An INT8 model ([`Precision::Int8`]) is a QDQ graph: f32 inputs and outputs, int8 weights
+//! and uint8 activations between `QuantizeLinear` / `DequantizeLinear` pairs inside. Its
+//! metadata adds [`Calibration`] (key `lidar2map.calibration`), the identity of the frames its
+//! activation ranges were calibrated on.
 
 use std::collections::HashMap;
 use std::path::Path;
@@ -60,16 +65,50 @@ pub enum Precision {
     Fp32,
     /// 16-bit floats (`half::f16`).
     Fp16,
+    /// int8 weights and uint8 activations in a QDQ graph; f32 inputs and outputs.
+    Int8,
 }
 
 impl Precision {
-    /// `"fp32"` or `"fp16"`.
+    /// Every precision, in the order files are listed (`student.<precision>.onnx`).
+    pub const ALL: [Precision; 3] = [Precision::Fp32, Precision::Fp16, Precision::Int8];
+
+    /// `"fp32"`, `"fp16"` or `"int8"`.
     pub fn as_str(self) -> &'static str {
         match self {
             Precision::Fp32 => "fp32",
             Precision::Fp16 => "fp16",
+            Precision::Int8 => "int8",
         }
     }
+
+    /// The precision named `name` (as [`Precision::as_str`] writes it).
+    pub fn parse(name: &str) -> Option<Precision> {
+        Precision::ALL.into_iter().find(|p| p.as_str() == name)
+    }
+
+    /// The element type of the model's float inputs and outputs: [`Precision::Fp16`] for an
+    /// FP16 model, [`Precision::Fp32`] for FP32 and INT8 models (a QDQ graph quantizes inside).
+    pub fn io(self) -> Precision {
+        match self {
+            Precision::Fp16 => Precision::Fp16,
+            Precision::Fp32 | Precision::Int8 => Precision::Fp32,
+        }
+    }
+}
+
+/// Where an INT8 model's activation ranges come from: stored as JSON in
+/// `lidar2map.calibration`, required when the precision is `int8`.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Calibration {
+    /// The range method, e.g. `minmax` or `percentile-99.99`.
+    pub method: String,
+    /// Number of calibration frames.
+    pub frames: u32,
+    /// Where the frames came from (a dataset folder, a training run).
+    pub source: String,
+    /// A digest of the calibration inputs (hex FNV-1a over the frames' features and cells).
+    pub digest: String,
 }
 
 /// Multi-sweep accumulation parameters the model was trained with.
@@ -107,13 +146,15 @@ pub struct ModelMeta {
     pub train_config: String,
     /// Identity of the checkpoint the model was exported from (e.g. a hash and step).
     pub checkpoint: String,
+    /// The calibration of an INT8 model (`None` for FP32 and FP16).
+    pub calibration: Option<Calibration>,
 }
 
 impl ModelMeta {
     /// Key/value pairs for ONNX `metadata_props`.
     pub fn to_props(&self) -> Vec<(String, String)> {
         let json = |v: &dyn erased::Json| v.to_json();
-        vec![
+        let mut props = vec![
             (key("format_version"), self.format_version.to_string()),
             (key("grid"), json(&self.grid)),
             (key("classes"), json(&self.classes)),
@@ -122,7 +163,11 @@ impl ModelMeta {
             (key("precision"), self.precision.as_str().to_string()),
             (key("train_config"), self.train_config.clone()),
             (key("checkpoint"), self.checkpoint.clone()),
-        ]
+        ];
+        if let Some(c) = &self.calibration {
+            props.push((key("calibration"), json(c)));
+        }
+        props
     }
 
     /// Parses and checks `metadata_props` read from `path`.
@@ -179,10 +224,32 @@ impl ModelMeta {
         if sweeps.sweeps == 0 || sweeps.max_points == 0 || !sweeps.min_distance_m.is_finite() {
             return Err(parse("sweeps", "sweeps >= 1, max_points >= 1, finite min_distance_m"));
         }
-        let precision = match get("precision")?.as_str() {
-            "fp32" => Precision::Fp32,
-            "fp16" => Precision::Fp16,
-            _ => return Err(parse("precision", "fp32 or fp16")),
+        let precision =
+            Precision::parse(get("precision")?).ok_or_else(|| parse("precision", "fp32, fp16 or int8"))?;
+        let calibration = match (precision, props.get(&key("calibration"))) {
+            (Precision::Int8, None) => {
+                return Err(Error::ModelMismatch {
+                    path: path.to_path_buf(),
+                    field: format!("metadata {}", key("calibration")),
+                    expected: "present for precision int8".into(),
+                    found: "missing (re-export with `lidar2map export --int8`)".into(),
+                })
+            }
+            (Precision::Int8, Some(text)) => {
+                let c: Calibration = serde_json::from_str(text)
+                    .map_err(|_| parse("calibration", "a JSON object {method, frames, source, digest}"))?;
+                if c.frames == 0 || c.method.is_empty() {
+                    return Err(parse("calibration", "at least 1 frame and a method"));
+                }
+                Some(c)
+            }
+            (_, Some(_)) => {
+                return Err(parse(
+                    "calibration",
+                    &format!("absent for precision {} (only int8 models are calibrated)", precision.as_str()),
+                ))
+            }
+            (_, None) => None,
         };
         Ok(ModelMeta {
             format_version,
@@ -193,6 +260,7 @@ impl ModelMeta {
             precision,
             train_config: get("train_config")?.clone(),
             checkpoint: get("checkpoint")?.clone(),
+            calibration,
         })
     }
 }
@@ -232,7 +300,45 @@ mod tests {
             precision: Precision::Fp16,
             train_config: "{}".into(),
             checkpoint: "test".into(),
+            calibration: None,
         }
+    }
+
+    fn int8_meta() -> ModelMeta {
+        ModelMeta {
+            precision: Precision::Int8,
+            calibration: Some(Calibration {
+                method: "percentile-99.99".into(),
+                frames: 64,
+                source: "run/prepared".into(),
+                digest: "0123456789abcdef".into(),
+            }),
+            ..meta()
+        }
+    }
+
+    #[test]
+    fn int8_metadata_round_trips_and_needs_its_calibration() {
+        let m = int8_meta();
+        let props: HashMap<_, _> = m.to_props().into_iter().collect();
+        assert_eq!(ModelMeta::from_props(Path::new("m.onnx"), &props).unwrap(), m);
+        assert_eq!(m.precision.io(), Precision::Fp32);
+        let mut missing = props.clone();
+        missing.remove("lidar2map.calibration");
+        let e = ModelMeta::from_props(Path::new("m.onnx"), &missing).unwrap_err().to_string();
+        assert!(e.contains("lidar2map.calibration") && e.contains("--int8"), "{e}");
+        let mut bad = props.clone();
+        bad.insert("lidar2map.calibration".into(), "{\"method\": \"minmax\"}".into());
+        let e = ModelMeta::from_props(Path::new("m.onnx"), &bad).unwrap_err().to_string();
+        assert!(e.contains("lidar2map.calibration") && e.contains("digest"), "{e}");
+        let mut fp16: HashMap<_, _> = meta().to_props().into_iter().collect();
+        fp16.insert("lidar2map.calibration".into(), props["lidar2map.calibration"].clone());
+        let e = ModelMeta::from_props(Path::new("m.onnx"), &fp16).unwrap_err().to_string();
+        assert!(e.contains("only int8"), "{e}");
+        let mut unknown = props;
+        unknown.insert("lidar2map.precision".into(), "int4".into());
+        let e = ModelMeta::from_props(Path::new("m.onnx"), &unknown).unwrap_err().to_string();
+        assert!(e.contains("fp32, fp16 or int8") && e.contains("int4"), "{e}");
     }
 
     #[test]

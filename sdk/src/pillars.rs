@@ -314,14 +314,15 @@ impl Pillarizer {
         })
     }
 
-    /// Writes the features as `precision`: f32 into [`Pillars::features`] (the default), or f16
-    /// into [`Pillars::features_f16`] (for an FP16 model).
+    /// Writes the features as a model of `precision` takes them ([`Precision::io`]): f32 into
+    /// [`Pillars::features`] (the default; FP32 and INT8 models), or f16 into
+    /// [`Pillars::features_f16`] (FP16 models).
     pub fn with_feature_precision(mut self, precision: Precision) -> Self {
-        self.feature_precision = precision;
+        self.feature_precision = precision.io();
         self
     }
 
-    /// Whether the features are written as f32 or f16.
+    /// Whether the features are written as f32 ([`Precision::Fp32`]) or f16 ([`Precision::Fp16`]).
     pub fn feature_precision(&self) -> Precision {
         self.feature_precision
     }
@@ -370,8 +371,8 @@ impl Pillarizer {
                 out.num_pillars = 0;
             }
             // Only the features of this pillarizer's precision are output.
-            (Ok(()), Precision::Fp32) => out.features_f16.clear(),
             (Ok(()), Precision::Fp16) => out.features.clear(),
+            (Ok(()), _) => out.features_f16.clear(),
         }
         result
     }
@@ -417,9 +418,6 @@ impl Pillarizer {
         // SAFETY: the caller's CPU check.
         unsafe {
             match self.feature_precision {
-                Precision::Fp32 => {
-                    avx512::write_rows(points_in_ego, cells, lists, kept, &mut out.features, cell_index, grid)
-                }
                 Precision::Fp16 => avx512::write_rows(
                     points_in_ego,
                     cells,
@@ -429,6 +427,9 @@ impl Pillarizer {
                     cell_index,
                     grid,
                 ),
+                _ => {
+                    avx512::write_rows(points_in_ego, cells, lists, kept, &mut out.features, cell_index, grid)
+                }
             }
         }
     }
@@ -459,8 +460,8 @@ impl Pillarizer {
         self.finalise_centroids(counts.pillars)?;
         let len = counts.kept * NUM_POINT_FEATURES;
         match rows {
-            Precision::Fp32 => out.features.resize(len, 0.0),
             Precision::Fp16 => out.features_f16.resize(len, f16::ZERO),
+            _ => out.features.resize(len, 0.0),
         }
         out.cell_index.resize(counts.kept, 0);
         Ok(())

@@ -41,6 +41,9 @@ int main(int argc, char** argv) {
   EXPECT_STATUS(l2m_engine_info(engine, &info), L2M_OK, NULL);
   printf("grid %zu x %zu at %.2f m, %zu classes, %u sweeps, max %u points\n", info.grid.rows, info.grid.cols,
          (double)info.grid.resolution_m, info.classes, info.sweeps, info.max_points);
+  printf("precision %s\n", info.precision == L2M_PRECISION_INT8   ? "int8"
+                           : info.precision == L2M_PRECISION_FP16 ? "fp16"
+                                                                  : "fp32");
   for (i = 0; i < info.classes; ++i) {
     EXPECT_STATUS(l2m_engine_class_name(engine, i, &name), L2M_OK, NULL);
     printf("class %zu: %s\n", i, name);

@@ -160,6 +160,7 @@ int main(int argc, char** argv) {
     lidar2map::Engine engine = std::move(first);  // ownership moves; `first` is empty
     const l2m_engine_info_t info = engine.info();
     const std::vector<std::string> names = engine.class_names();
+    std::cout << "precision " << (info.precision == L2M_PRECISION_INT8 ? "int8" : "float") << "\n";
     expect(names.size() == info.classes && names.at(0) == "background", "class names");
 
     const std::vector<unsigned char> raw = read_bytes(argv[3]);

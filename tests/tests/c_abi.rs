@@ -13,7 +13,8 @@ use lidar2map::points::Point;
 use lidar2map::pose::Pose;
 use lidar2map::sweeps::{accumulate_sweeps, Sweep};
 use lidar2map_export::model::{StudentConfig, StudentWidths};
-use lidar2map_export::onnx::export_untrained;
+use lidar2map_export::onnx::int8::{CalibrationFrame, Int8Options};
+use lidar2map_export::onnx::{export_int8, export_untrained};
 use lidar2map_tests::{repo_root, shared_dir};
 
 const WARNINGS: [&str; 4] = ["-Wall", "-Wextra", "-Werror", "-pedantic"];
@@ -271,6 +272,55 @@ fn c_and_cpp_programs_produce_the_rust_sdks_labels() {
     f.rust_labels.iter().for_each(|l| histogram[*l as usize] += 1);
     println!("label histogram: {:?}", &histogram[..4]);
     assert!(histogram.iter().filter(|n| **n > 0).count() >= 2, "{:?}", &histogram[..4]);
+}
+
+/// The fixture's model quantized to INT8 by the exporter, calibrated on the sample's points
+/// at four headings.
+fn int8_model(f: &Fixture) -> PathBuf {
+    let grid = Engine::builder(&f.model).with_runtime_library(&f.ort).commit().unwrap().meta().grid;
+    let points = sample_points_in_ego();
+    let pillars: Vec<_> = [0.0f32, 1.5, 3.0, 4.5]
+        .iter()
+        .map(|yaw| {
+            let (s, c) = yaw.sin_cos();
+            let turned: Vec<Point> = points
+                .iter()
+                .map(|p| Point { x_m: c * p.x_m - s * p.y_m, y_m: s * p.x_m + c * p.y_m, ..*p })
+                .collect();
+            lidar2map::pillars::pillarize(&turned, &grid).unwrap()
+        })
+        .collect();
+    let frames: Vec<CalibrationFrame<'_>> = pillars
+        .iter()
+        .map(|p| CalibrationFrame { point_features: &p.features, cell_index: &p.cell_index })
+        .collect();
+    let dir = f.dir.path().join("int8");
+    export_int8(&f.model, &frames, "c_abi test", &Int8Options::default(), &dir).unwrap().0
+}
+
+#[test]
+fn c_and_cpp_programs_run_an_int8_model() {
+    let f = fixture();
+    let model = int8_model(f);
+    let engine = Engine::builder(&model).with_threads(2).with_runtime_library(&f.ort).commit().unwrap();
+    let (map, _) = engine.infer_points(&sample_points_in_ego()).unwrap();
+    for program in ["infer", "infer_cpp"] {
+        let labels_path = f.dir.path().join(format!("labels_{program}_int8.bin"));
+        let mut cmd = Command::new(f.exe(&format!("{program}_shared")));
+        cmd.arg(&model).arg(&f.ort).arg(&f.points).arg(&f.matrix).arg(&labels_path);
+        if program == "infer_cpp" {
+            cmd.arg(&f.missing);
+        }
+        let out = run(&mut cmd);
+        assert!(
+            String::from_utf8_lossy(&out.stdout).contains("precision int8"),
+            "{program}: precision not reported"
+        );
+        let labels = std::fs::read(&labels_path).unwrap();
+        let differing = labels.iter().zip(map.labels()).filter(|(a, b)| a != b).count();
+        assert_eq!(labels.len(), map.labels().len(), "{program}: label count");
+        assert_eq!(differing, 0, "{program}: {differing} INT8 labels differ from the Rust SDK's");
+    }
 }
 
 #[test]

@@ -69,7 +69,16 @@ impl ModuleMapper for SeededInit {
 
 /// 64-bit FNV-1a hash of `bytes` (stable across runs and machines).
 pub fn fnv1a(bytes: &[u8]) -> u64 {
-    bytes.iter().fold(0xcbf2_9ce4_8422_2325, |h, &b| (h ^ b as u64).wrapping_mul(0x0000_0100_0000_01b3))
+    fnv1a_extend(FNV1A_OFFSET, bytes)
+}
+
+/// FNV-1a's offset basis: the hash of no bytes.
+pub const FNV1A_OFFSET: u64 = 0xcbf2_9ce4_8422_2325;
+
+/// FNV-1a of the bytes hashed into `hash` followed by `bytes` (so a long input can be hashed
+/// in pieces: `fnv1a(ab) == fnv1a_extend(fnv1a(a), b)`).
+pub fn fnv1a_extend(hash: u64, bytes: &[u8]) -> u64 {
+    bytes.iter().fold(hash, |h, &b| (h ^ b as u64).wrapping_mul(0x0000_0100_0000_01b3))
 }
 
 /// SplitMix64: a small, portable, seedable generator (Steele, Lea, Flood 2014).

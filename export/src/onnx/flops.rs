@@ -404,8 +404,10 @@ fn as_sizes(ints: &[i64], what: &str) -> Fallible<Vec<u64>> {
 }
 
 /// Operators whose (first) output has the shape of their first input.
-const SAME_SHAPE_OPS: [&str; 42] = [
+const SAME_SHAPE_OPS: [&str; 44] = [
     "Identity",
+    "QuantizeLinear",
+    "DequantizeLinear",
     "Cast",
     "CastLike",
     "Neg",

@@ -9,7 +9,7 @@
 
 use std::collections::{BTreeMap, BTreeSet};
 
-use lidar2map::{Error, Result};
+use lidar2map::Result;
 use onnx_ir::{ModelProto, NodeProto, TensorProto};
 
 use super::graph::{self, consumers, int_attribute, is_float, node, value_types, FLOAT, FLOAT16};
@@ -180,20 +180,7 @@ fn retarget_float_outputs(n: &mut NodeProto) -> Result<()> {
 
 /// Converts a FLOAT tensor's data to FLOAT16 (`raw_data` little-endian), round-to-nearest.
 pub fn to_fp16_tensor(tensor: &mut TensorProto) -> Result<()> {
-    if tensor.data_type != FLOAT {
-        return Err(Error::Internal(format!("tensor {} is not FLOAT", tensor.name)));
-    }
-    let values: Vec<f32> = if !tensor.raw_data.is_empty() {
-        if !tensor.raw_data.len().is_multiple_of(4) {
-            return Err(Error::Internal(format!(
-                "tensor {}: raw_data length not a multiple of 4",
-                tensor.name
-            )));
-        }
-        tensor.raw_data.chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect()
-    } else {
-        std::mem::take(&mut tensor.float_data)
-    };
+    let values = graph::float_values(tensor)?;
     let bytes: Vec<u8> = values.iter().flat_map(|&v| half::f16::from_f32(v).to_le_bytes()).collect();
     tensor.raw_data = bytes.into();
     tensor.float_data.clear();

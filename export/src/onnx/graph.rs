@@ -8,6 +8,10 @@ use onnx_ir::{AttributeProto, AttributeType, GraphProto, ModelProto, NodeProto, 
 
 /// ONNX `TensorProto.DataType` FLOAT.
 pub const FLOAT: i32 = 1;
+/// ONNX `TensorProto.DataType` UINT8.
+pub const UINT8: i32 = 2;
+/// ONNX `TensorProto.DataType` INT8.
+pub const INT8: i32 = 3;
 /// ONNX `TensorProto.DataType` INT32.
 pub const INT32: i32 = 6;
 /// ONNX `TensorProto.DataType` INT64.
@@ -81,6 +85,58 @@ pub fn float_scalar_tensor(data_type: i32, value: f32) -> Result<TensorProto> {
         other => return Err(Error::Internal(format!("float scalar of non-float ONNX type {other}"))),
     };
     Ok(tensor)
+}
+
+/// The values of a FLOAT tensor (`raw_data` little-endian or `float_data`), checked against
+/// its dims.
+pub fn float_values(tensor: &TensorProto) -> Result<Vec<f32>> {
+    if tensor.data_type != FLOAT {
+        return Err(Error::Internal(format!("tensor {} is not FLOAT", tensor.name)));
+    }
+    let values: Vec<f32> = if !tensor.raw_data.is_empty() {
+        if !tensor.raw_data.len().is_multiple_of(4) {
+            return Err(Error::Internal(format!(
+                "tensor {}: raw_data length not a multiple of 4",
+                tensor.name
+            )));
+        }
+        tensor.raw_data.chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect()
+    } else {
+        tensor.float_data.clone()
+    };
+    if values.len() != element_count(tensor) {
+        return Err(Error::Internal(format!(
+            "tensor {}: {} values for dims {:?}",
+            tensor.name,
+            values.len(),
+            tensor.dims
+        )));
+    }
+    Ok(values)
+}
+
+/// A tensor named `name` of ONNX type `data_type` with `dims` and little-endian `raw_data`.
+pub fn raw_tensor(name: &str, data_type: i32, dims: &[i64], raw_data: Vec<u8>) -> TensorProto {
+    let mut tensor = TensorProto::new();
+    tensor.name = name.into();
+    tensor.data_type = data_type;
+    tensor.dims = dims.to_vec();
+    tensor.raw_data = raw_data.into();
+    tensor
+}
+
+/// A FLOAT tensor named `name` holding `values` with `dims`.
+pub fn f32_tensor(name: &str, dims: &[i64], values: &[f32]) -> TensorProto {
+    raw_tensor(name, FLOAT, dims, values.iter().flat_map(|v| v.to_le_bytes()).collect())
+}
+
+/// A FLOAT attribute.
+pub fn float_attribute(name: &str, value: f32) -> AttributeProto {
+    let mut attribute = AttributeProto::new();
+    attribute.name = name.into();
+    attribute.type_ = AttributeType::FLOAT.into();
+    attribute.f = value;
+    attribute
 }
 
 /// Number of elements of a tensor from its dims.

@@ -1,30 +1,37 @@
 //! ONNX export of the student: capture ([`capture`]), contract names, metadata and compact
-//! constants ([`rewrite`]), float16 conversion ([`fp16`]) and cross-checks with Python's
-//! `onnx` checker and ONNX Runtime ([`verify`]).
+//! constants ([`rewrite`]), float16 conversion ([`fp16`]), INT8 QDQ quantization calibrated in
+//! ONNX Runtime ([`int8`]) and cross-checks with Python's `onnx` checker and ONNX Runtime
+//! ([`verify`]).
 //!
 //! The files follow `lidar2map::model_meta`: inputs `point_features` `[N, 15]` and
 //! `point_cell_index` `[N, 1]` (int64), output `logits` `[1, classes, rows, cols]`, no softmax.
 
 pub mod capture;
+pub mod compare;
 pub mod flops;
 pub mod fp16;
 pub mod graph;
+pub mod int8;
 pub mod rewrite;
 pub mod verify;
 
 use std::path::{Path, PathBuf};
 
-use lidar2map::model_meta::{ModelMeta, Precision, SweepSpec, FORMAT_VERSION, POINT_FEATURES};
+use lidar2map::model_meta::{Calibration, ModelMeta, Precision, SweepSpec, FORMAT_VERSION, POINT_FEATURES};
 use lidar2map::{Error, Result};
 use onnx_ir::{Message, ModelProto};
 
-use crate::model::init::reinit_deterministic;
+use crate::model::init::{fnv1a_extend, reinit_deterministic, FNV1A_OFFSET};
 use crate::model::{Student, StudentConfig};
+use crate::train::PreparedSample;
+use int8::{CalibrationFrame, Int8Options, Int8Report};
 
 /// File name of the float32 model.
 pub const FP32_FILE: &str = "student.fp32.onnx";
 /// File name of the float16 model.
 pub const FP16_FILE: &str = "student.fp16.onnx";
+/// File name of the INT8 (QDQ) model.
+pub const INT8_FILE: &str = "student.int8.onnx";
 /// File name of the student configuration written beside the models.
 pub const CONFIG_FILE: &str = "student.config.json";
 /// Zero initializers at least this large become `ConstantOfShape` nodes.
@@ -90,6 +97,7 @@ pub fn meta_for(config: &StudentConfig, checkpoint: &str) -> ModelMeta {
         precision: Precision::Fp32,
         train_config: serde_json::to_string(config).unwrap_or_default(),
         checkpoint: checkpoint.to_string(),
+        calibration: None,
     }
 }
 
@@ -119,6 +127,71 @@ pub fn export_with_config(
     let config_path = out_dir.join(CONFIG_FILE);
     write_atomic(&config_path, serde_json::to_string_pretty(config).unwrap_or_default().as_bytes())?;
     Ok(out)
+}
+
+/// Writes `student.int8.onnx` into `out_dir`: the FP32 model at `fp32_path` (an export of
+/// this crate) quantized by [`int8::quantize_int8`] with `frames`, its metadata the FP32
+/// file's with precision `int8` and the [`Calibration`] (`source` names where the frames
+/// came from). Deterministic: same file, frames and options give identical bytes.
+///
+/// # Errors
+/// [`Error::Io`], [`Error::Model`] for a file that is not an ONNX model,
+/// [`Error::ModelMismatch`] for one whose metadata is not an FP32 student's, and the
+/// quantizer's errors.
+pub fn export_int8(
+    fp32_path: &Path,
+    frames: &[CalibrationFrame<'_>],
+    source: &str,
+    options: &Int8Options,
+    out_dir: &Path,
+) -> Result<(PathBuf, Int8Report)> {
+    let bytes = std::fs::read(fp32_path).map_err(|e| Error::io(fp32_path, e))?;
+    let proto = ModelProto::parse_from_bytes(&bytes).map_err(|e| Error::Model {
+        path: fp32_path.to_path_buf(),
+        what: format!("not an ONNX model: {e}"),
+    })?;
+    let props = proto.metadata_props.iter().map(|p| (p.key.clone(), p.value.clone())).collect();
+    let mut meta = ModelMeta::from_props(fp32_path, &props)?;
+    if meta.precision != Precision::Fp32 {
+        return Err(Error::ModelMismatch {
+            path: fp32_path.to_path_buf(),
+            field: "metadata lidar2map.precision (the model to quantize)".into(),
+            expected: "fp32".into(),
+            found: meta.precision.as_str().into(),
+        });
+    }
+    let (mut quantized, report) = int8::quantize_int8(&proto, frames, options)?;
+    meta.precision = Precision::Int8;
+    meta.calibration = Some(Calibration {
+        method: options.method.name(),
+        frames: frames.len() as u32,
+        source: source.to_string(),
+        digest: calibration_digest(frames),
+    });
+    rewrite::set_metadata(&mut quantized, &meta);
+    std::fs::create_dir_all(out_dir).map_err(|e| Error::io(out_dir, e))?;
+    let path = out_dir.join(INT8_FILE);
+    write_atomic(&path, &encode(&quantized)?)?;
+    Ok((path, report))
+}
+
+/// Up to `max` calibration frames spread evenly over `samples` (all of them when fewer).
+pub fn calibration_frames(samples: &[PreparedSample], max: usize) -> Vec<CalibrationFrame<'_>> {
+    let take = samples.len().min(max);
+    (0..take)
+        .map(|i| &samples[i * samples.len() / take])
+        .map(|s| CalibrationFrame { point_features: &s.point_features, cell_index: &s.cell_index })
+        .collect()
+}
+
+/// Hex FNV-1a over the frames' features and cell indices, in order.
+pub fn calibration_digest(frames: &[CalibrationFrame<'_>]) -> String {
+    let mut hash = FNV1A_OFFSET;
+    for f in frames {
+        hash = f.point_features.iter().fold(hash, |h, v| fnv1a_extend(h, &v.to_le_bytes()));
+        hash = f.cell_index.iter().fold(hash, |h, v| fnv1a_extend(h, &v.to_le_bytes()));
+    }
+    format!("{hash:016x}")
 }
 
 fn encode(model: &ModelProto) -> Result<Vec<u8>> {

@@ -403,6 +403,46 @@ pub fn prepare_dataset(
     Ok(set)
 }
 
+/// File in a run folder naming the dataset the run was trained on ([`DatasetRecord`]).
+pub const DATASET_RECORD_FILE: &str = "dataset.json";
+
+/// Where a run's training frames came from: written by `lidar2map train` into the run folder,
+/// read by `lidar2map export --int8` to calibrate on the run's own training frames.
+#[derive(Clone, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub struct DatasetRecord {
+    /// The dataset root (nuScenes layout).
+    pub data: PathBuf,
+    /// The table folder, e.g. `v1.0-mini`.
+    pub version: String,
+    /// The prepared-sample cache.
+    pub cache: PathBuf,
+}
+
+impl DatasetRecord {
+    /// Writes the record into `run_dir` (atomically: a temporary file, then a rename).
+    pub fn write(&self, run_dir: &Path) -> Result<()> {
+        std::fs::create_dir_all(run_dir).map_err(|e| Error::io(run_dir, e))?;
+        let path = run_dir.join(DATASET_RECORD_FILE);
+        let tmp = run_dir.join(format!("{DATASET_RECORD_FILE}.tmp"));
+        let text = serde_json::to_string_pretty(self)
+            .map_err(|e| Error::Internal(format!("dataset record: {e}")))?;
+        std::fs::write(&tmp, text).map_err(|e| Error::io(&tmp, e))?;
+        std::fs::rename(&tmp, &path).map_err(|e| Error::io(&path, e))
+    }
+
+    /// Reads the record of `run_dir`.
+    ///
+    /// # Errors
+    /// [`Error::Io`] naming the file when it is missing (a run trained before records were
+    /// written, or not by `lidar2map train`), [`Error::Format`] when it is not a record.
+    pub fn read(run_dir: &Path) -> Result<DatasetRecord> {
+        let path = run_dir.join(DATASET_RECORD_FILE);
+        let text = std::fs::read_to_string(&path).map_err(|e| Error::io(&path, e))?;
+        serde_json::from_str(&text)
+            .map_err(|e| Error::format(&path, format!("expected {{data, version, cache}}: {e}")))
+    }
+}
+
 fn sanitize(token: &str) -> String {
     token.chars().map(|c| if c.is_ascii_alphanumeric() || c == '-' || c == '_' { c } else { '_' }).collect()
 }

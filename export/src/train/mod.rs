@@ -21,6 +21,6 @@ pub mod summary;
 pub mod validate;
 
 pub use config::{Distillation, OptimConfig, TrainConfig, TRAIN_PRESETS};
-pub use dataset::{prepare_dataset, PreparedSample, PreparedSet, SampleLayout};
+pub use dataset::{prepare_dataset, DatasetRecord, PreparedSample, PreparedSet, SampleLayout};
 pub use run::{train, RunOptions, RunOutcome};
 pub use step::TrainModel;

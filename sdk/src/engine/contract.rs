@@ -7,6 +7,8 @@ use std::path::Path;
 use ort::session::Session;
 use ort::value::{TensorElementType, ValueType};
 
+use super::qdq::QdqSummary;
+
 use crate::error::{Error, Result};
 use crate::model_meta::{
     ModelMeta, Precision, INPUT_POINT_CELL_INDEX, INPUT_POINT_FEATURES, OUTPUT_LOGITS, POINT_FEATURES,
@@ -29,6 +31,28 @@ pub(crate) fn read_meta(path: &Path, session: &Session) -> Result<ModelMeta> {
     ModelMeta::from_props(path, &props)
 }
 
+/// Checks that the graph's quantization nodes agree with the metadata's precision: an INT8
+/// model has `QuantizeLinear` and `DequantizeLinear` nodes, an FP32 or FP16 model has none.
+///
+/// # Errors
+/// [`Error::ModelMismatch`] naming the precision and the node counts.
+pub(crate) fn check_quantization(path: &Path, meta: &ModelMeta, found: QdqSummary) -> Result<()> {
+    let int8 = meta.precision == Precision::Int8;
+    let complete = found.quantize > 0 && found.dequantize > 0;
+    if (int8 && complete) || (!int8 && !found.is_quantized()) {
+        return Ok(());
+    }
+    Err(Error::ModelMismatch {
+        path: path.to_path_buf(),
+        field: format!(
+            "QuantizeLinear / DequantizeLinear nodes (metadata lidar2map.precision = {})",
+            meta.precision.as_str()
+        ),
+        expected: if int8 { "at least one of each (a QDQ graph)".into() } else { "none".into() },
+        found: format!("{} QuantizeLinear, {} DequantizeLinear", found.quantize, found.dequantize),
+    })
+}
+
 /// Whether the output's shape could be checked statically (every dimension known).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub(crate) enum OutputShape {
@@ -38,11 +62,11 @@ pub(crate) enum OutputShape {
     Dynamic,
 }
 
-/// The float element type a model of `precision` uses.
+/// The float element type of the inputs and outputs of a model of `precision`.
 pub(crate) fn float_type(precision: Precision) -> TensorElementType {
-    match precision {
-        Precision::Fp32 => TensorElementType::Float32,
+    match precision.io() {
         Precision::Fp16 => TensorElementType::Float16,
+        Precision::Fp32 | Precision::Int8 => TensorElementType::Float32,
     }
 }
 

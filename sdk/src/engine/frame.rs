@@ -81,8 +81,10 @@ impl PillarizerPool {
 }
 
 /// The first `max_points` points in "current sweep first" order: by time lag, stable, so
-/// points of equal lag keep their order. Borrows when nothing needs to move.
-pub(crate) fn trim_points(points_in_ego: &[Point], max_points: usize) -> Cow<'_, [Point]> {
+/// points of equal lag keep their order (NaN lags last). Borrows when nothing needs to move.
+/// What [`Engine::infer_points`](super::Engine::infer_points) keeps of a cloud with more
+/// points than the model's `max_points`.
+pub fn trim_points(points_in_ego: &[Point], max_points: usize) -> Cow<'_, [Point]> {
     if points_in_ego.len() <= max_points {
         return Cow::Borrowed(points_in_ego);
     }

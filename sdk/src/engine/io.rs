@@ -122,8 +122,9 @@ pub(crate) fn run(
         Ok((outputs, t.elapsed()))
     };
     let feature_tensor = |e| ort_err("feature tensor", e);
-    let (outputs, session_run) = match (meta.precision, point_features) {
-        (Precision::Fp32, Features::F32(values)) => timed_run(
+    let (outputs, session_run) = match (meta.precision.io(), point_features) {
+        // `io()` is FP32 for INT8 models too (f32 inputs and outputs around the QDQ graph).
+        (Precision::Fp32 | Precision::Int8, Features::F32(values)) => timed_run(
             TensorRef::from_array_view(([n, width], values)).map(|t| t.into_dyn()).map_err(feature_tensor),
         )?,
         (Precision::Fp16, given) => {
@@ -140,10 +141,11 @@ pub(crate) fn run(
                     .map_err(feature_tensor),
             )?
         }
-        (Precision::Fp32, Features::F16(_)) => {
+        (_, Features::F16(_)) => {
             return Err(Error::InvalidArgument(format!(
-                "{}: f16 point features for an FP32 model (pillarize with f32 features)",
-                path.display()
+                "{}: f16 point features for an {} model (pillarize with f32 features)",
+                path.display(),
+                meta.precision.as_str().to_uppercase()
             )))
         }
     };

@@ -17,7 +17,9 @@
 //! At load the engine reads the model's `metadata_props` ([`crate::model_meta`]) and checks
 //! the graph against them: input and output names, element types (f32 or f16 per the
 //! metadata's precision, i64 cell index) and shapes (`[?, 15]`, `[?, 1]`,
-//! `[1, classes, rows, cols]` from the metadata's classes and grid). Any difference is an
+//! `[1, classes, rows, cols]` from the metadata's classes and grid), and its quantization
+//! nodes: an INT8 model's `QuantizeLinear` / `DequantizeLinear` scales and zero points must be
+//! well-formed initializers, and only an INT8 model may have such nodes. Any difference is an
 //! [`Error::ModelMismatch`] naming what differs; a file ONNX Runtime cannot load is an
 //! [`Error::Model`].
 //!
@@ -34,11 +36,12 @@ mod frame;
 mod io;
 mod pool;
 pub mod provider;
+mod qdq;
 pub mod runtime;
 
 use std::path::{Path, PathBuf};
 
-pub use frame::{FrameStats, FrameTimings};
+pub use frame::{trim_points, FrameStats, FrameTimings};
 pub use provider::Provider;
 
 use crate::error::{Error, Result};
@@ -119,6 +122,7 @@ impl EngineBuilder {
         let runtime_library = runtime::loaded_library().unwrap_or_default();
         let path = self.model_path.clone();
         let bytes = std::fs::read(&path).map_err(|e| Error::io(&path, e))?;
+        let quantization = qdq::check(&path, &bytes)?;
         let threads = self.threads.or_else(|| {
             (self.sessions > 1).then(|| {
                 let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
@@ -140,6 +144,9 @@ impl EngineBuilder {
                 Err(e) => return Err(e),
             };
         let meta = contract::read_meta(&path, &first)?;
+        if let Some(summary) = quantization {
+            contract::check_quantization(&path, &meta, summary)?;
+        }
         let output_shape = contract::check_io(&path, &first, &meta)?;
         let mut sessions = vec![first];
         for _ in 1..self.sessions {
