@@ -64,6 +64,10 @@ pub struct ExportArgs {
     /// Quantize the head's last convolution (the logits) too; by default it stays float32.
     #[arg(long, requires = "int8")]
     pub quantize_last_conv: bool,
+    /// Quantize each Concat's inputs with their own ranges (requantized when concatenated)
+    /// instead of one shared range.
+    #[arg(long, requires = "int8")]
+    pub concat_own_ranges: bool,
 }
 
 /// What `--int8` asks for.
@@ -95,6 +99,7 @@ impl Int8Request {
                 method: RangeMethod::parse(&args.calibration_method)?,
                 keep_first_conv: args.keep_first_conv,
                 keep_last_conv: !args.quantize_last_conv,
+                concat_shares_range: !args.concat_own_ranges,
                 threads: None,
                 progress: true,
             },

@@ -1,41 +1,16 @@
 //! `lidar2map bench` as a user runs it: a real untrained export, the real binary, the real
 //! Python baseline. No timing thresholds: speed is what the bench shows, not what a test asserts.
 
-use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::path::Path;
+use std::process::Command;
 
 use lidar2map::pillars::{pillarize, NUM_POINT_FEATURES};
 use lidar2map::points::{read_points, Point, PointFormat};
 use lidar2map_export::model::StudentConfig;
 use lidar2map_export::onnx::verify::{self, NpyArray, NpyData};
 
-fn shared_dir() -> PathBuf {
-    std::env::var_os("LIDAR2MAP_SHARED_DIR")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared"))
-}
-
-fn nuscenes_sweep() -> PathBuf {
-    let dir = shared_dir().join("data/nuscenes-sample");
-    std::fs::read_dir(&dir)
-        .unwrap_or_else(|e| panic!("{}: {e}", dir.display()))
-        .map(|e| e.unwrap().path())
-        .find(|p| p.to_string_lossy().ends_with(".pcd.bin"))
-        .unwrap()
-}
-
-fn lidar2map(args: &[&str], env: &[(&str, &str)]) -> Output {
-    let mut cmd = Command::new(env!("CARGO_BIN_EXE_lidar2map"));
-    cmd.args(args);
-    for (k, v) in env {
-        cmd.env(k, v);
-    }
-    cmd.output().unwrap()
-}
-
-fn text(out: &Output) -> (String, String) {
-    (String::from_utf8_lossy(&out.stdout).into_owned(), String::from_utf8_lossy(&out.stderr).into_owned())
-}
+mod common;
+use common::{lidar2map, nuscenes_sweep, text};
 
 /// `lidar2map export --preset cpu_small --untrained --out DIR`: FP32 and FP16 (and INT8 when
 /// the exporter writes it untrained) in `dir`.

@@ -1,25 +1,12 @@
 //! `lidar2map infer` as a user runs it: real model export, real sweeps, exit codes, messages.
 
-use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::process::Output;
 
 use lidar2map_export::model::StudentConfig;
 use lidar2map_export::onnx::export_untrained;
 
-fn shared_dir() -> PathBuf {
-    std::env::var_os("LIDAR2MAP_SHARED_DIR")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared"))
-}
-
-fn nuscenes_sweep() -> PathBuf {
-    let dir = shared_dir().join("data/nuscenes-sample");
-    std::fs::read_dir(&dir)
-        .unwrap()
-        .map(|e| e.unwrap().path())
-        .find(|p| p.to_string_lossy().ends_with(".pcd.bin"))
-        .unwrap()
-}
+mod common;
+use common::{lidar2map, nuscenes_sweep, text};
 
 /// nuScenes `lidar2ego` of the sample, row-major (from its info.json).
 const LIDAR2EGO: &str = "0.0020332718268036842,0.9997040629386902,0.024241721257567406,0.9437130093574524,\
@@ -27,16 +14,7 @@ const LIDAR2EGO: &str = "0.0020332718268036842,0.9997040629386902,0.024241721257
 -0.005899650044739246,-0.02422935888171196,0.9996890425682068,1.8402299880981445,0,0,0,1";
 
 fn infer(args: &[&str], env: &[(&str, &str)]) -> Output {
-    let mut cmd = Command::new(env!("CARGO_BIN_EXE_lidar2map"));
-    cmd.arg("infer").args(args);
-    for (k, v) in env {
-        cmd.env(k, v);
-    }
-    cmd.output().unwrap()
-}
-
-fn text(out: &Output) -> (String, String) {
-    (String::from_utf8_lossy(&out.stdout).into_owned(), String::from_utf8_lossy(&out.stderr).into_owned())
+    lidar2map(&[&["infer"], args].concat(), env)
 }
 
 #[test]

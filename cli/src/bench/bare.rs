@@ -83,27 +83,19 @@ fn bare_run(session: &mut Session, precision: Precision, pillars: &Pillars) -> R
     let width = POINT_FEATURES.len();
     let err = |e: ort::Error| Error::Inference(format!("bare session run: {e}"));
     let index = TensorRef::from_array_view(([n, 1usize], pillars.cell_index.as_slice())).map_err(err)?;
-    let elapsed = match precision.io() {
-        Precision::Fp16 => {
-            let features =
-                TensorRef::from_array_view(([n, width], pillars.features_f16.as_slice())).map_err(err)?;
-            let t = Instant::now();
-            let out =
-                session.run(ort::inputs![INPUT_POINT_FEATURES => features, INPUT_POINT_CELL_INDEX => index]);
-            let elapsed = t.elapsed();
-            out.map_err(err)?;
-            elapsed
-        }
+    let features = match precision.io() {
+        Precision::Fp16 => TensorRef::from_array_view(([n, width], pillars.features_f16.as_slice()))
+            .map(|t| t.into_dyn())
+            .map_err(err)?,
         Precision::Fp32 | Precision::Int8 => {
-            let features =
-                TensorRef::from_array_view(([n, width], pillars.features.as_slice())).map_err(err)?;
-            let t = Instant::now();
-            let out =
-                session.run(ort::inputs![INPUT_POINT_FEATURES => features, INPUT_POINT_CELL_INDEX => index]);
-            let elapsed = t.elapsed();
-            out.map_err(err)?;
-            elapsed
+            TensorRef::from_array_view(([n, width], pillars.features.as_slice()))
+                .map(|t| t.into_dyn())
+                .map_err(err)?
         }
     };
+    let t = Instant::now();
+    let out = session.run(ort::inputs![INPUT_POINT_FEATURES => features, INPUT_POINT_CELL_INDEX => index]);
+    let elapsed = t.elapsed();
+    out.map_err(err)?;
     Ok(elapsed)
 }

@@ -14,8 +14,11 @@
 //!    convolutions [`Int8Options`] keeps (by default the head's last, which writes the
 //!    logits). Quantized: each quantized `Conv`'s activation input, its output (after its
 //!    `Relu` when it has one), and the activation inputs of the `Add`, `Concat` and `Resize`
-//!    nodes between them. A `Resize` output shares its input's parameters (bilinear
-//!    interpolation stays inside the input's range, and ONNX Runtime then runs it on uint8).
+//!    nodes between them. A `Resize`'s input and output share one set of parameters (bilinear
+//!    interpolation stays inside the input's range, and ONNX Runtime then runs it on uint8),
+//!    and so, by default, do a `Concat`'s inputs and output (ONNX Runtime then copies uint8
+//!    values instead of requantizing each input); a group's range is the union of its
+//!    tensors' ranges.
 //! 3. **Calibration** ([`calibrate`]): the folded FP32 graph, with every quantized tensor added
 //!    as an output, runs in ONNX Runtime over the calibration frames; each tensor's range is
 //!    its min / max ([`RangeMethod::MinMax`]) or the given percentiles of all its values
@@ -94,6 +97,9 @@ pub struct Int8Options {
     pub keep_first_conv: bool,
     /// Keep the head's last convolution (the logits) in float32.
     pub keep_last_conv: bool,
+    /// Quantize each `Concat`'s inputs and output with one range, so ONNX Runtime concatenates
+    /// uint8 values as they are instead of requantizing each input (`QLinearConcat`).
+    pub concat_shares_range: bool,
     /// Intra-op threads of the calibration session (ONNX Runtime's choice when `None`).
     pub threads: Option<usize>,
     /// Show a progress bar over the calibration frames.
@@ -106,6 +112,7 @@ impl Default for Int8Options {
             method: RangeMethod::DEFAULT,
             keep_first_conv: false,
             keep_last_conv: true,
+            concat_shares_range: true,
             threads: None,
             progress: false,
         }
@@ -163,7 +170,7 @@ pub fn quantize_int8(
     let mut model = fp32.clone();
     let folded = fold_batch_norms(graph::graph_mut(&mut model)?)?;
     let plan = plan(graph::graph(&model)?, options)?;
-    let ranges = calibrate(&model, &plan.calibrated(), frames, options)?;
+    let ranges = calibrate(&model, &plan.tensors, frames, options)?;
     let graph = graph::graph_mut(&mut model)?;
     insert_qdq(graph, &plan, &ranges)?;
     let report = Int8Report {
@@ -276,14 +283,38 @@ pub struct QuantPlan {
     pub float_convs: usize,
     /// Activation tensors to quantize, in graph order.
     pub tensors: Vec<String>,
-    /// Tensors that take another tensor's parameters (a `Resize` output: its input).
-    pub shared: BTreeMap<String, String>,
+    /// For each tensor, its parameter group: tensors of one group are quantized with one scale
+    /// and zero point, from the union of their ranges (a `Resize`'s input and output; with
+    /// [`Int8Options::concat_shares_range`], a `Concat`'s inputs and output).
+    pub group: BTreeMap<String, usize>,
 }
 
 impl QuantPlan {
-    /// The tensors whose ranges are calibrated (all but the shared ones).
-    pub fn calibrated(&self) -> Vec<String> {
-        self.tensors.iter().filter(|t| !self.shared.contains_key(*t)).cloned().collect()
+    /// The groups of more than one tensor, each in graph order.
+    pub fn shared_groups(&self) -> Vec<Vec<&String>> {
+        let mut groups: BTreeMap<usize, Vec<&String>> = BTreeMap::new();
+        for t in &self.tensors {
+            groups.entry(self.group[t]).or_default().push(t);
+        }
+        groups.into_values().filter(|g| g.len() > 1).collect()
+    }
+}
+
+/// Union-find over tensor indices: the parameter groups of [`plan`].
+struct Groups(Vec<usize>);
+
+impl Groups {
+    fn root(&mut self, mut i: usize) -> usize {
+        while self.0[i] != i {
+            self.0[i] = self.0[self.0[i]];
+            i = self.0[i];
+        }
+        i
+    }
+
+    fn join(&mut self, a: usize, b: usize) {
+        let (a, b) = (self.root(a), self.root(b));
+        self.0[a.max(b)] = a.min(b);
     }
 }
 
@@ -333,15 +364,17 @@ pub fn plan(graph: &GraphProto, options: &Int8Options) -> Result<QuantPlan> {
         };
         wanted.insert(relu.map_or_else(|| out.clone(), |r| graph.node[r].output[0].clone()));
     }
-    let mut shared = BTreeMap::new();
+    // (data inputs, output) of the nodes whose tensors share parameters.
+    let mut sharing: Vec<(Vec<String>, String)> = Vec::new();
     for (i, n) in graph.node.iter().enumerate() {
         if !downstream[i] || !["Add", "Concat", "Resize"].contains(&n.op_type.as_str()) {
             continue;
         }
         let data_inputs = if n.op_type == "Resize" { &n.input[..1] } else { &n.input[..] };
-        wanted.extend(data_inputs.iter().filter(|v| activation(v)).cloned());
-        if n.op_type == "Resize" {
-            shared.insert(n.output[0].clone(), n.input[0].clone());
+        let data_inputs: Vec<String> = data_inputs.iter().filter(|v| activation(v)).cloned().collect();
+        wanted.extend(data_inputs.iter().cloned());
+        if n.op_type == "Resize" || (n.op_type == "Concat" && options.concat_shares_range) {
+            sharing.push((data_inputs, n.output[0].clone()));
         }
     }
     let outputs: BTreeSet<&str> = graph.output.iter().map(|o| o.name.as_str()).collect();
@@ -353,10 +386,17 @@ pub fn plan(graph: &GraphProto, options: &Int8Options) -> Result<QuantPlan> {
         .filter(|v| wanted.contains(*v) && !outputs.contains(v.as_str()))
         .cloned()
         .collect();
-    let present: BTreeSet<&String> = tensors.iter().collect();
-    // A shared tensor whose source is not quantized calibrates its own range.
-    shared.retain(|out, input| present.contains(out) && present.contains(input));
-    Ok(QuantPlan { float_convs: conv_nodes.len() - convs.len(), convs, tensors, shared })
+    let index: BTreeMap<&String, usize> = tensors.iter().enumerate().map(|(i, t)| (t, i)).collect();
+    let mut groups = Groups((0..tensors.len()).collect());
+    for (inputs, output) in &sharing {
+        let members: Vec<usize> =
+            inputs.iter().chain([output]).filter_map(|t| index.get(t).copied()).collect();
+        for pair in members.windows(2) {
+            groups.join(pair[0], pair[1]);
+        }
+    }
+    let group = tensors.iter().enumerate().map(|(i, t)| (t.clone(), groups.root(i))).collect();
+    Ok(QuantPlan { float_convs: conv_nodes.len() - convs.len(), convs, tensors, group })
 }
 
 /// Running statistics of one tensor.
@@ -555,26 +595,52 @@ pub fn int8_weights(weight: &[f32], out_channels: usize) -> (Vec<f32>, Vec<i8>) 
     (scales, values)
 }
 
+/// A per-output-channel quantized constant `{name}_q` (ONNX type and element width
+/// `element`, `dims`, little-endian `raw`) with its scales, zero zero points and the
+/// `DequantizeLinear` (axis 0) whose output `{name}_dq` replaces the float constant.
+fn per_channel(
+    name: &str,
+    element: (i32, usize),
+    dims: &[i64],
+    raw: Vec<u8>,
+    scales: &[f32],
+) -> (Vec<TensorProto>, NodeProto) {
+    let (data_type, width) = element;
+    let channels = [scales.len() as i64];
+    let (q, s, z) = (format!("{name}_q"), format!("{name}_scale"), format!("{name}_zero_point"));
+    let inits = vec![
+        raw_tensor(&q, data_type, dims, raw),
+        f32_tensor(&s, &channels, scales),
+        raw_tensor(&z, data_type, &channels, vec![0; width * scales.len()]),
+    ];
+    let mut dq =
+        node("DequantizeLinear", &format!("{name}_dequantize"), &[&q, &s, &z], &[&format!("{name}_dq")]);
+    dq.attribute.push(int_attribute("axis", 0));
+    (inits, dq)
+}
+
 /// Inserts the QDQ pairs of `plan` with `ranges` and quantizes the planned convolutions'
 /// weights and biases.
 fn insert_qdq(graph: &mut GraphProto, plan: &QuantPlan, ranges: &HashMap<String, (f32, f32)>) -> Result<()> {
-    // Activation parameters: one scale / zero point initializer per calibrated tensor.
-    let mut params: BTreeMap<String, (String, String, f32)> = BTreeMap::new();
-    for t in plan.calibrated() {
-        let &(lo, hi) = ranges.get(&t).ok_or_else(|| Error::Internal(format!("no range for {t}")))?;
+    // Activation parameters: one scale / zero point initializer per group, named after its
+    // first tensor, from the union of its tensors' ranges.
+    let mut union: BTreeMap<usize, (String, f32, f32)> = BTreeMap::new();
+    for t in &plan.tensors {
+        let &(lo, hi) = ranges.get(t).ok_or_else(|| Error::Internal(format!("no range for {t}")))?;
+        let entry = union.entry(plan.group[t]).or_insert_with(|| (t.clone(), lo, hi));
+        entry.1 = entry.1.min(lo);
+        entry.2 = entry.2.max(hi);
+    }
+    let mut group_params: BTreeMap<usize, (String, String, f32)> = BTreeMap::new();
+    for (g, (first, lo, hi)) in union {
         let (scale, zero) = uint8_params(lo, hi);
-        let (s_name, z_name) = (format!("{t}__scale"), format!("{t}__zero_point"));
+        let (s_name, z_name) = (format!("{first}__scale"), format!("{first}__zero_point"));
         graph.initializer.push(f32_tensor(&s_name, &[], &[scale]));
         graph.initializer.push(raw_tensor(&z_name, UINT8, &[], vec![zero]));
-        params.insert(t, (s_name, z_name, scale));
+        group_params.insert(g, (s_name, z_name, scale));
     }
-    for (out, input) in &plan.shared {
-        let p = params
-            .get(input)
-            .cloned()
-            .ok_or_else(|| Error::Internal(format!("no parameters for {input}")))?;
-        params.insert(out.clone(), p);
-    }
+    let params: BTreeMap<String, (String, String, f32)> =
+        plan.tensors.iter().map(|t| (t.clone(), group_params[&plan.group[t]].clone())).collect();
     let dq_name = |t: &str| format!("{t}__dq");
     let mut new_inits: Vec<TensorProto> = Vec::new();
     let init_index: HashMap<String, usize> =
@@ -600,54 +666,25 @@ fn insert_qdq(graph: &mut GraphProto, plan: &QuantPlan, ranges: &HashMap<String,
             let w_dims = w.dims.clone();
             let prefix = n.name.clone();
             let q = |suffix: &str| format!("{prefix}__{suffix}");
-            new_inits.push(raw_tensor(
-                &q("weight_int8"),
-                INT8,
-                &w_dims,
-                w_values.iter().map(|&v| v as u8).collect(),
-            ));
-            new_inits.push(f32_tensor(&q("weight_scale"), &[out_channels as i64], &w_scales));
-            new_inits.push(raw_tensor(
-                &q("weight_zero_point"),
-                INT8,
-                &[out_channels as i64],
-                vec![0; out_channels],
-            ));
-            let mut dq_w = node(
-                "DequantizeLinear",
-                &q("weight_dequantize"),
-                &[&q("weight_int8"), &q("weight_scale"), &q("weight_zero_point")],
-                &[&q("weight_dq")],
-            );
-            dq_w.attribute.push(int_attribute("axis", 0));
+            let w_raw = w_values.iter().map(|&v| v as u8).collect();
+            let (inits, dq_w) = per_channel(&q("weight"), (INT8, 1), &w_dims, w_raw, &w_scales);
+            new_inits.extend(inits);
             nodes.push(dq_w);
             n.input[1] = q("weight_dq");
             if let Some(b_name) = n.input.get(2).filter(|b| !b.is_empty()).cloned() {
                 let bias = float_values(&graph.initializer[init_index[&b_name]])?;
                 let b_scales: Vec<f32> = w_scales.iter().map(|s_w| s_w * s_x).collect();
-                let b_values: Vec<i32> = bias
+                let b_raw: Vec<u8> = bias
                     .iter()
                     .zip(&b_scales)
                     .map(|(b, s)| {
                         (f64::from(*b) / f64::from(*s)).round().clamp(i32::MIN as f64, i32::MAX as f64) as i32
                     })
+                    .flat_map(i32::to_le_bytes)
                     .collect();
-                let len = [b_values.len() as i64];
-                new_inits.push(raw_tensor(
-                    &q("bias_int32"),
-                    INT32,
-                    &len,
-                    b_values.iter().flat_map(|v| v.to_le_bytes()).collect(),
-                ));
-                new_inits.push(f32_tensor(&q("bias_scale"), &len, &b_scales));
-                new_inits.push(raw_tensor(&q("bias_zero_point"), INT32, &len, vec![0; 4 * b_values.len()]));
-                let mut dq_b = node(
-                    "DequantizeLinear",
-                    &q("bias_dequantize"),
-                    &[&q("bias_int32"), &q("bias_scale"), &q("bias_zero_point")],
-                    &[&q("bias_dq")],
-                );
-                dq_b.attribute.push(int_attribute("axis", 0));
+                let (inits, dq_b) =
+                    per_channel(&q("bias"), (INT32, 4), &[bias.len() as i64], b_raw, &b_scales);
+                new_inits.extend(inits);
                 nodes.push(dq_b);
                 n.input[2] = q("bias_dq");
             }
@@ -802,7 +839,16 @@ mod tests {
             assert!(plan.tensors.contains(&g.node[c].input[0]), "{}", g.node[c].name);
         }
         assert!(!plan.tensors.iter().any(|t| t == OUTPUT_LOGITS));
-        assert!(!plan.shared.is_empty(), "the upsampling Resize outputs share their inputs' parameters");
+        let shared = plan.shared_groups();
+        assert!(!shared.is_empty(), "the upsampling Resize outputs share their inputs' parameters");
+        for n in g.node.iter().filter(|n| n.op_type == "Resize" || n.op_type == "Concat") {
+            let (input, output) = (&n.input[0], &n.output[0]);
+            assert_eq!(plan.group[input], plan.group[output], "{} {}", n.op_type, n.name);
+        }
+        let apart = Int8Options { concat_shares_range: false, ..Int8Options::default() };
+        let apart = super::plan(g, &apart).unwrap();
+        let concat = g.node.iter().find(|n| n.op_type == "Concat").unwrap();
+        assert_ne!(apart.group[&concat.input[0]], apart.group[&concat.output[0]]);
         let keep_first = Int8Options { keep_first_conv: true, ..Int8Options::default() };
         let fewer = super::plan(g, &keep_first).unwrap();
         assert_eq!((fewer.convs.len(), fewer.float_convs), (convs - 2, 2));
