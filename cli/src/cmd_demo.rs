@@ -231,7 +231,8 @@ fn stage_export(out: &Path, trained: &Stamp, rows: &mut Vec<Row>) -> Result<Stam
         frames: 64,
         options: Int8Options { progress: true, ..Default::default() },
     };
-    write_int8(&exported, &train_config, Some(&run_dir), &request)?;
+    let record = request.calibration_data(Some(&run_dir), &dir)?;
+    write_int8(&exported, &train_config, &record, &request)?;
     let stamp = stage.complete(&inputs, &outputs, t.elapsed().as_secs_f64())?;
     rows.push(Row { stage: "export", cached: false, seconds: stamp.seconds, result: sizes(&dir) });
     Ok(stamp)

@@ -82,6 +82,33 @@ pub struct Int8Request {
 }
 
 impl Int8Request {
+    /// The dataset to calibrate on: `--calibration` (its prepared frames cached in the run's
+    /// `prepared/`, or `out_dir/prepared` without a run), else the one `run_dir` records
+    /// (`dataset.json`, written by `lidar2map train`). Resolved before anything is exported.
+    pub fn calibration_data(
+        &self,
+        run_dir: Option<&std::path::Path>,
+        out_dir: &std::path::Path,
+    ) -> Result<DatasetRecord> {
+        match (&self.calibration, run_dir) {
+            (Some(data), _) => Ok(DatasetRecord {
+                data: data.clone(),
+                version: find_version(data, None)?,
+                cache: run_dir.map_or_else(|| out_dir.join("prepared"), |r| r.join("prepared")),
+            }),
+            (None, Some(run)) => DatasetRecord::read(run).map_err(|e| {
+                Error::InvalidArgument(format!(
+                    "export --int8: the run {} does not say what it was trained on ({e}); pass --calibration DATA",
+                    run.display()
+                ))
+            }),
+            (None, None) => Err(Error::InvalidArgument(
+                "export --untrained --int8: pass --calibration DATA (an untrained export has no training frames)"
+                    .into(),
+            )),
+        }
+    }
+
     /// The request of `args`, `None` without `--int8`.
     pub fn of(args: &ExportArgs) -> Result<Option<Int8Request>> {
         if !args.int8 {
@@ -111,9 +138,10 @@ impl Int8Request {
 pub fn run(args: &ExportArgs) -> Result<()> {
     let int8 = Int8Request::of(args)?;
     if let Some(run_dir) = &args.run {
+        let record = int8.as_ref().map(|r| r.calibration_data(Some(run_dir), &args.out)).transpose()?;
         let (exported, train_config) = export_run(run_dir, &args.out)?;
-        if let Some(request) = &int8 {
-            write_int8(&exported, &train_config, Some(run_dir), request)?;
+        if let (Some(request), Some(record)) = (&int8, &record) {
+            write_int8(&exported, &train_config, record, request)?;
         }
         return Ok(());
     }
@@ -122,12 +150,7 @@ pub fn run(args: &ExportArgs) -> Result<()> {
             "export: pass --run RUN_DIR (a trained checkpoint) or --untrained".into(),
         ));
     }
-    if int8.as_ref().is_some_and(|r| r.calibration.is_none()) {
-        return Err(Error::InvalidArgument(
-            "export --untrained --int8: pass --calibration DATA (an untrained export has no training frames)"
-                .into(),
-        ));
-    }
+    let record = int8.as_ref().map(|r| r.calibration_data(None, &args.out)).transpose()?;
     let config = match &args.config {
         Some(path) => StudentConfig::load_checked(path)?,
         None => StudentConfig::preset(&args.preset)?,
@@ -157,39 +180,23 @@ pub fn run(args: &ExportArgs) -> Result<()> {
         out.fp16.display(),
         size(&out.fp16)
     );
-    if let Some(request) = &int8 {
+    if let (Some(request), Some(record)) = (&int8, &record) {
         // No teacher: the calibration frames need no camera images.
         let train_config = TrainConfig::around(config, TrainConfig::cpu_demo().teacher.camera, 0);
-        write_int8(&out, &train_config, None, request)?;
+        write_int8(&out, &train_config, record, request)?;
     }
     Ok(())
 }
 
-/// Calibrates and writes `student.int8.onnx` beside `exported.fp32`: on the training frames
-/// of `request.calibration`, else of the dataset recorded in `run_dir` (`dataset.json`).
+/// Calibrates and writes `student.int8.onnx` beside `exported.fp32`, on the training frames
+/// of `record` (see [`Int8Request::calibration_data`]).
 pub fn write_int8(
     exported: &ExportedModels,
     train_config: &TrainConfig,
-    run_dir: Option<&std::path::Path>,
+    record: &DatasetRecord,
     request: &Int8Request,
 ) -> Result<PathBuf> {
     let out_dir = exported.fp32.parent().unwrap_or(std::path::Path::new("."));
-    let record = match (&request.calibration, run_dir) {
-        (Some(data), _) => DatasetRecord {
-            data: data.clone(),
-            version: find_version(data, None)?,
-            cache: run_dir.map_or_else(|| out_dir.join("prepared"), |r| r.join("prepared")),
-        },
-        (None, Some(run)) => DatasetRecord::read(run).map_err(|e| {
-            Error::InvalidArgument(format!(
-                "export --int8: the run {} does not say what it was trained on ({e}); pass --calibration DATA",
-                run.display()
-            ))
-        })?,
-        (None, None) => {
-            return Err(Error::InvalidArgument("export --int8: pass --calibration DATA".into()));
-        }
-    };
     let start = Instant::now();
     let set = prepare_dataset(&record.data, &record.version, train_config, &record.cache)?;
     let frames = calibration_frames(&set.train, request.frames);
@@ -211,16 +218,17 @@ pub fn write_int8(
     let (judged, which) =
         if set.val.is_empty() { (&set.train, "training") } else { (&set.val, "validation") };
     let fp32 = Engine::builder(&exported.fp32).commit()?;
-    let int8 = Engine::builder(&path).commit()?;
-    let c = compare_engines(&fp32, &int8, judged)?;
-    println!(
-        "  INT8 vs FP32 on {} {which} frames: label agreement {:.2} %, mIoU {:.1} % vs {:.1} % ({:+.1} points)",
-        c.frames,
-        100.0 * c.label_agreement,
-        100.0 * c.candidate.miou,
-        100.0 * c.reference.miou,
-        100.0 * (c.candidate.miou - c.reference.miou)
-    );
+    for (name, candidate) in [("INT8", &path), ("FP16", &exported.fp16)] {
+        let c = compare_engines(&fp32, &Engine::builder(candidate).commit()?, judged)?;
+        println!(
+            "  {name} vs FP32 on {} {which} frames: label agreement {:.2} %, mIoU {:.1} % vs {:.1} % ({:+.1} points)",
+            c.frames,
+            100.0 * c.label_agreement,
+            100.0 * c.candidate.miou,
+            100.0 * c.reference.miou,
+            100.0 * (c.candidate.miou - c.reference.miou)
+        );
+    }
     Ok(path)
 }
 

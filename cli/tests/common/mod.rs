@@ -1,5 +1,7 @@
 //! What the CLI tests share: the shared data folder, the real nuScenes sweep, running the
 //! binary.
+// Each test file is its own crate and uses a part of these.
+#![allow(dead_code)]
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
