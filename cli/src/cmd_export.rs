@@ -25,7 +25,8 @@ use crate::cmd_train::find_version;
 /// Arguments of `lidar2map export`.
 #[derive(Debug, Args)]
 pub struct ExportArgs {
-    /// Student preset: cpu_small, map_setting, vehicle_setting_1 or vehicle_setting_2.
+    /// Student preset, the names `train --preset` takes: cpu_demo (alias edge), cpu_small,
+    /// paper_map (alias map_setting), vehicle_setting_1 or vehicle_setting_2.
     #[arg(long, default_value = "cpu_small", conflicts_with = "config")]
     pub preset: String,
     /// A student configuration JSON (as written beside every export) instead of a preset.

@@ -87,6 +87,13 @@ pub fn run(args: &InferArgs) -> Result<()> {
     };
     let accumulated = accumulate_sweeps(&[sweep], &meta.sweeps)?;
     let read = t.elapsed();
+    if cloud.dropped_points > 0 {
+        println!(
+            "note: {} of {} points dropped by the reader (a ring value that is not a laser index)",
+            cloud.dropped_points,
+            cloud.dropped_points + cloud.len()
+        );
+    }
     if args.ego_from_sensor.is_none() && format != PointFormat::Av2Feather {
         println!("note: {format} points are in the sensor frame; without --ego-from-sensor they are taken as ego-frame points");
     }

@@ -136,6 +136,42 @@ fn kitti_bin_round_trip_of_a_real_scan() {
     assert_eq!(parse_kitti_bin(&bytes, "mem").unwrap(), cloud);
 }
 
+#[test]
+fn a_corrupt_ring_costs_its_point_not_the_sweep() {
+    let bytes = std::fs::read(nuscenes_lidar()).unwrap();
+    let clean = parse_nuscenes_bin(&bytes, "clean").unwrap();
+    assert_eq!(clean.dropped_points, 0);
+    let mut corrupt = bytes.clone();
+    for (point, ring) in [(100usize, 2.5f32), (200, f32::NAN), (300, -1.0), (400, 70_000.0)] {
+        corrupt[point * 20 + 16..point * 20 + 20].copy_from_slice(&ring.to_le_bytes());
+    }
+    let cloud = parse_nuscenes_bin(&corrupt, "corrupt").unwrap();
+    assert_eq!(cloud.dropped_points, 4);
+    assert_eq!((cloud.len(), cloud.ring.len()), (clean.len() - 4, clean.len() - 4));
+    let kept: Vec<usize> = (0..clean.len()).filter(|i| ![100, 200, 300, 400].contains(i)).collect();
+    assert!(kept
+        .iter()
+        .enumerate()
+        .all(|(j, &i)| cloud.points[j] == clean.points[i] && cloud.ring[j] == clean.ring[i]));
+}
+
+#[test]
+fn a_kitti_scan_read_as_nuscenes_is_refused_as_a_whole() {
+    // A real KITTI scan's bytes, cut to whole 20-byte records: its "rings" are other fields.
+    let cloud = read_pcd(data("pcd/0000000049.pcd")).unwrap();
+    let mut bytes: Vec<u8> = cloud
+        .points
+        .iter()
+        .flat_map(|p| [p.x_m, p.y_m, p.z_m, p.intensity])
+        .flat_map(f32::to_le_bytes)
+        .collect();
+    bytes.truncate(bytes.len() / 20 * 20);
+    let e = parse_nuscenes_bin(&bytes, "kitti-as-nuscenes.pcd.bin").unwrap_err();
+    assert_eq!(e.code(), ErrorCode::Format);
+    let msg = e.to_string();
+    assert!(msg.contains("kitti-as-nuscenes.pcd.bin") && msg.contains("not a nuScenes sweep"), "{msg}");
+}
+
 // ---------------------------------------------------------------- bad .bin input
 
 #[test]
@@ -153,10 +189,10 @@ fn bin_size_errors() {
         msg.contains("size 50 bytes") && msg.contains("16-byte record") && msg.contains("2 bytes left over"),
         "{msg}"
     );
-    // A ring that is not a laser index (e.g. a KITTI file read as nuScenes).
+    // A file whose only point has a ring that is not a laser index is not a nuScenes sweep.
     let five: Vec<u8> = [1.0f32, 2.0, 3.0, 4.0, 2.5].iter().flat_map(|v| v.to_le_bytes()).collect();
     let msg = parse_nuscenes_bin(&five, "ring.pcd.bin").unwrap_err().to_string();
-    assert!(msg.contains("point 0: ring 2.5"), "{msg}");
+    assert!(msg.contains("1 of 1 points") && msg.contains("point 0: ring 2.5"), "{msg}");
 
     let dir = tempfile::tempdir().unwrap();
     let empty = dir.path().join("empty.pcd.bin");

@@ -8,4 +8,7 @@ pub mod params;
 pub mod pillar_net;
 pub mod student;
 
-pub use student::{Student, StudentConfig, StudentFeatures, StudentWidths, PRESETS};
+pub use student::{
+    alias_list, canonical_preset, Student, StudentConfig, StudentFeatures, StudentWidths, PRESETS,
+    PRESET_ALIASES,
+};

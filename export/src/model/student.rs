@@ -126,17 +126,21 @@ impl StudentConfig {
         StudentConfig::new(grid, map_classes(), 3, StudentWidths::edge())
     }
 
-    /// A preset by name: `cpu_small`, `edge`, `map_setting`, `vehicle_setting_1`, `vehicle_setting_2`.
+    /// A preset by name ([`PRESETS`], the names `lidar2map train --preset` takes too, or an
+    /// alias of [`PRESET_ALIASES`]): `cpu_demo` is [`StudentConfig::edge`], `paper_map`
+    /// [`StudentConfig::map_setting`]. `cpu_small` is the full-width [`StudentConfig::cpu_small`]
+    /// (the `cpu_small` training preset trains it at half its widths).
     pub fn preset(name: &str) -> Result<Self> {
-        match name {
+        match canonical_preset(name) {
+            "cpu_demo" => Ok(Self::edge()),
             "cpu_small" => Ok(Self::cpu_small()),
-            "edge" => Ok(Self::edge()),
-            "map_setting" => Ok(Self::map_setting()),
+            "paper_map" => Ok(Self::map_setting()),
             "vehicle_setting_1" => Ok(Self::vehicle_setting_1()),
             "vehicle_setting_2" => Ok(Self::vehicle_setting_2()),
             other => Err(Error::InvalidArgument(format!(
-                "unknown student preset `{other}`: expected one of {}",
-                PRESETS.join(", ")
+                "unknown student preset `{other}`: expected one of {} (or {})",
+                PRESETS.join(", "),
+                alias_list()
             ))),
         }
     }
@@ -203,8 +207,23 @@ impl StudentConfig {
     }
 }
 
-/// Names accepted by [`StudentConfig::preset`].
-pub const PRESETS: [&str; 5] = ["cpu_small", "edge", "map_setting", "vehicle_setting_1", "vehicle_setting_2"];
+/// The preset names, one for each preset, accepted by [`StudentConfig::preset`] and by the
+/// training configuration's `TrainConfig::preset` alike.
+pub const PRESETS: [&str; 5] =
+    ["cpu_demo", "cpu_small", "paper_map", "vehicle_setting_1", "vehicle_setting_2"];
+
+/// Older names still accepted, and the preset each names.
+pub const PRESET_ALIASES: [(&str, &str); 2] = [("edge", "cpu_demo"), ("map_setting", "paper_map")];
+
+/// The preset name `name` stands for (itself unless it is an alias).
+pub fn canonical_preset(name: &str) -> &str {
+    PRESET_ALIASES.iter().find(|(alias, _)| *alias == name).map_or(name, |(_, preset)| preset)
+}
+
+/// `edge (cpu_demo), map_setting (paper_map)`, for messages.
+pub fn alias_list() -> String {
+    PRESET_ALIASES.iter().map(|(a, p)| format!("{a} ({p})")).collect::<Vec<_>>().join(", ")
+}
 
 /// The vehicle-segmentation class names.
 pub fn vehicle_classes() -> Vec<String> {
@@ -423,7 +442,7 @@ mod tests {
     fn config_json_round_trip_and_validation() {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("student.config.json");
-        for name in PRESETS {
+        for name in PRESETS.into_iter().chain(PRESET_ALIASES.map(|(a, _)| a)) {
             let config = StudentConfig::preset(name).unwrap();
             config.save_checked(&path).unwrap();
             let back = StudentConfig::load_checked(&path).unwrap();

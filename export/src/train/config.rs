@@ -140,9 +140,9 @@ pub struct TrainConfig {
     pub val_fraction: f64,
 }
 
-/// Names accepted by [`TrainConfig::preset`].
-pub const TRAIN_PRESETS: [&str; 5] =
-    ["cpu_demo", "cpu_small", "paper_map", "vehicle_setting_1", "vehicle_setting_2"];
+/// Names accepted by [`TrainConfig::preset`]: the student presets' names
+/// ([`crate::model::PRESETS`]), so `train --preset` and `export --preset` take the same ones.
+pub const TRAIN_PRESETS: [&str; 5] = crate::model::PRESETS;
 
 /// The nuScenes camera channels in the order cameras are added (front, back, then the sides).
 pub const CAMERA_ORDER: [&str; 6] =
@@ -249,17 +249,19 @@ impl TrainConfig {
         config
     }
 
-    /// A preset by name (see [`TRAIN_PRESETS`]).
+    /// A preset by name (see [`TRAIN_PRESETS`]; the aliases of
+    /// [`crate::model::PRESET_ALIASES`] too).
     pub fn preset(name: &str) -> Result<Self> {
-        match name {
+        match crate::model::canonical_preset(name) {
             "cpu_demo" => Ok(Self::cpu_demo()),
             "cpu_small" => Ok(Self::cpu_small()),
             "paper_map" => Ok(Self::paper_map()),
             "vehicle_setting_1" => Ok(Self::vehicle_setting_1()),
             "vehicle_setting_2" => Ok(Self::vehicle_setting_2()),
             other => Err(Error::InvalidArgument(format!(
-                "unknown training preset `{other}`: expected one of {}",
-                TRAIN_PRESETS.join(", ")
+                "unknown training preset `{other}`: expected one of {} (or {})",
+                TRAIN_PRESETS.join(", "),
+                crate::model::alias_list()
             ))),
         }
     }
@@ -394,6 +396,24 @@ impl TrainConfig {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn train_and_export_take_the_same_preset_names() {
+        let names = TRAIN_PRESETS.into_iter().chain(crate::model::PRESET_ALIASES.map(|(a, _)| a));
+        for name in names {
+            let trained = TrainConfig::preset(name).unwrap().student;
+            let exported = crate::model::StudentConfig::preset(name).unwrap();
+            // The same grid, classes and depth (cpu_small trains at half its export widths).
+            assert_eq!(trained.grid, exported.grid, "{name}");
+            assert_eq!(trained.classes, exported.classes, "{name}");
+            assert_eq!(trained.fpd_layers, exported.fpd_layers, "{name}");
+            if name != "cpu_small" {
+                assert_eq!(trained.widths, exported.widths, "{name}");
+            }
+        }
+        let e = TrainConfig::preset("huge").unwrap_err().to_string();
+        assert!(e.contains("cpu_demo") && e.contains("edge (cpu_demo)"), "{e}");
+    }
 
     #[test]
     fn presets_validate_and_round_trip_through_json() {

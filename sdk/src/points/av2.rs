@@ -100,6 +100,7 @@ fn decode<R: Read + Seek>(mut reader: R, len_bytes: u64, name: &Path) -> Result<
     let mut cloud = PointCloud {
         points: Vec::with_capacity(rows),
         ring: if ring_column.is_some() { Vec::with_capacity(rows) } else { Vec::new() },
+        dropped_points: 0,
     };
     for batch in batches {
         let batch = batch.map_err(|e| arrow_error(name, e))?;

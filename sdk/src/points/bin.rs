@@ -9,11 +9,14 @@ use crate::{Error, Result};
 
 /// Reads a nuScenes `.pcd.bin` sweep: N records of 5 little-endian f32 (x, y, z in metres in
 /// the LiDAR sensor frame, intensity 0..255, ring index). Fills [`PointCloud::ring`];
-/// `time_lag_s` is 0.
+/// `time_lag_s` is 0. A point whose ring value is not a laser index (a whole number in
+/// 0..=65535) is dropped and counted in [`PointCloud::dropped_points`]; a file where that is
+/// so of most points is not a nuScenes sweep (a KITTI scan read as one, say) and is refused.
 ///
 /// # Errors
 /// [`Error::Format`] for a 0-byte file ("no points"), a size that is not a multiple of 20
-/// bytes or a ring value that is not a whole number in 0..=65535; [`Error::TooLarge`] above
+/// bytes, or more than half of the points with a ring that is not a laser index (the message
+/// gives the count and the first one); [`Error::TooLarge`] above
 /// [`super::MAX_POINTS_PER_FILE`] points (checked from the size before reading);
 /// [`Error::Io`].
 pub fn read_nuscenes_bin(path: impl AsRef<Path>) -> Result<PointCloud> {
@@ -76,7 +79,10 @@ fn decode<const F: usize>(mut reader: impl Read, len_bytes: u64, name: &Path) ->
     let mut cloud = PointCloud {
         points: Vec::with_capacity(n),
         ring: if F == 5 { Vec::with_capacity(n) } else { Vec::new() },
+        dropped_points: 0,
     };
+    // The first point whose ring is not a laser index: (index, value).
+    let mut first_bad_ring: Option<(usize, f32)> = None;
     let records_per_chunk = CHUNK_BYTES / record_bytes;
     let mut buf = vec![0u8; records_per_chunk * record_bytes];
     let mut done = 0usize;
@@ -94,6 +100,16 @@ fn decode<const F: usize>(mut reader: impl Read, len_bytes: u64, name: &Path) ->
             let [x_m, y_m, z_m, intensity, rest @ ..] = values.as_slice() else {
                 return Err(Error::Internal(format!("bin reader: {F}-value record")));
             };
+            if let Some(&ring) = rest.first() {
+                match ring_index(ring) {
+                    Some(laser) => cloud.ring.push(laser),
+                    None => {
+                        cloud.dropped_points += 1;
+                        first_bad_ring.get_or_insert((done + i, ring));
+                        continue;
+                    }
+                }
+            }
             cloud.points.push(Point {
                 x_m: *x_m,
                 y_m: *y_m,
@@ -101,23 +117,23 @@ fn decode<const F: usize>(mut reader: impl Read, len_bytes: u64, name: &Path) ->
                 intensity: *intensity,
                 time_lag_s: 0.0,
             });
-            if let Some(&ring) = rest.first() {
-                cloud.ring.push(ring_index(ring, done + i, name)?);
-            }
         }
         done += k;
+    }
+    if let Some((point, ring)) = first_bad_ring.filter(|_| 2 * cloud.dropped_points > n) {
+        return Err(Error::format(
+            name,
+            format!(
+                "{} of {n} points have a ring value that is not a laser index (a whole number 0..=65535; \
+                 first: point {point}: ring {ring}): not a nuScenes sweep (a KITTI scan read as nuScenes?)",
+                cloud.dropped_points
+            ),
+        ));
     }
     Ok(cloud)
 }
 
-/// A ring stored as f32 must be a whole number in 0..=65535.
-fn ring_index(ring: f32, point: usize, name: &Path) -> Result<u16> {
-    if ring.fract() == 0.0 && (0.0..=f32::from(u16::MAX)).contains(&ring) {
-        Ok(ring as u16)
-    } else {
-        Err(Error::format(
-            name,
-            format!("point {point}: ring {ring} is not a laser index (a whole number 0..=65535)"),
-        ))
-    }
+/// The laser index a ring stored as f32 holds: a whole number in 0..=65535.
+fn ring_index(ring: f32) -> Option<u16> {
+    (ring.fract() == 0.0 && (0.0..=f32::from(u16::MAX)).contains(&ring)).then_some(ring as u16)
 }

@@ -73,6 +73,9 @@ pub struct PointCloud {
     pub points: Vec<Point>,
     /// Laser index per point (`ring.len() == points.len()`), or empty when unknown.
     pub ring: Vec<u16>,
+    /// Records the reader dropped rather than refuse the file: nuScenes points whose ring
+    /// value is not a laser index (one corrupt value should not cost a frame).
+    pub dropped_points: usize,
 }
 
 impl PointCloud {

@@ -70,7 +70,7 @@ pub(super) fn decode_binary(
         }
     }
     check_zero_padding(&mut reader, data_bytes - needed, header, name)?;
-    Ok(PointCloud { points, ring: Vec::new() })
+    Ok(PointCloud { points, ring: Vec::new(), dropped_points: 0 })
 }
 
 /// Trailing bytes of at least one record must be zeros; otherwise the header's POINTS is short.
@@ -167,7 +167,7 @@ pub(super) fn decode_compressed(
         }
         points.push(point_from(values));
     }
-    Ok(PointCloud { points, ring: Vec::new() })
+    Ok(PointCloud { points, ring: Vec::new(), dropped_points: 0 })
 }
 
 /// `DATA ascii`: one point per line, `values_per_point` numbers separated by white space.
@@ -238,7 +238,7 @@ pub(super) fn decode_ascii(
             ));
         }
     }
-    Ok(PointCloud { points, ring: Vec::new() })
+    Ok(PointCloud { points, ring: Vec::new(), dropped_points: 0 })
 }
 
 /// Reads the next line into `line` (false at the end of the input), counting lines.
