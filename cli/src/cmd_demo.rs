@@ -23,7 +23,7 @@ use lidar2map_export::data::nuscenes::NuScenesDataset;
 use lidar2map_export::data::split::split_scenes;
 use lidar2map_export::data::synth::{generate, GenerateConfig};
 use lidar2map_export::onnx::int8::Int8Options;
-use lidar2map_export::onnx::write_atomic;
+use lidar2map_export::onnx::{write_atomic, DEFAULT_CALIBRATION_FRAMES};
 use lidar2map_export::train::{prepare_dataset, train, DatasetRecord, RunOptions, TrainConfig};
 
 use crate::cmd_export::{export_run, write_int8, Int8Request};
@@ -228,7 +228,7 @@ fn stage_export(out: &Path, trained: &Stamp, rows: &mut Vec<Row>) -> Result<Stam
     let (exported, train_config) = export_run(&run_dir, &dir)?;
     let request = Int8Request {
         calibration: None,
-        frames: 64,
+        frames: DEFAULT_CALIBRATION_FRAMES,
         options: Int8Options { progress: true, ..Default::default() },
     };
     let record = request.calibration_data(Some(&run_dir), &dir)?;

@@ -15,7 +15,7 @@ use lidar2map_export::onnx::compare::compare_engines;
 use lidar2map_export::onnx::int8::{Int8Options, RangeMethod};
 use lidar2map_export::onnx::{
     calibration_frames, export_int8, export_student, export_with_config, meta_for, untrained_student,
-    write_atomic, ExportedModels, CONFIG_FILE,
+    write_atomic, ExportedModels, CONFIG_FILE, DEFAULT_CALIBRATION_FRAMES,
 };
 use lidar2map_export::train::checkpoint::load_student;
 use lidar2map_export::train::{prepare_dataset, DatasetRecord, TrainConfig};
@@ -54,7 +54,7 @@ pub struct ExportArgs {
     #[arg(long, requires = "int8")]
     pub calibration: Option<PathBuf>,
     /// Calibration frames at most, spread evenly over the training frames.
-    #[arg(long, default_value_t = 64, requires = "int8")]
+    #[arg(long, default_value_t = DEFAULT_CALIBRATION_FRAMES, requires = "int8")]
     pub calibration_frames: usize,
     /// Activation range method: minmax, percentile (99.99) or percentile-<p>.
     #[arg(long, default_value = "percentile-99.99", requires = "int8")]

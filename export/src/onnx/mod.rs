@@ -30,6 +30,9 @@ use int8::{CalibrationFrame, Int8Options, Int8Report};
 pub const FP32_FILE: &str = "student.fp32.onnx";
 /// File name of the float16 model.
 pub const FP16_FILE: &str = "student.fp16.onnx";
+/// Calibration frames an INT8 export takes by default (spread evenly over the training
+/// frames; 256 measured no better, see the README).
+pub const DEFAULT_CALIBRATION_FRAMES: usize = 64;
 /// File name of the INT8 (QDQ) model.
 pub const INT8_FILE: &str = "student.int8.onnx";
 /// File name of the student configuration written beside the models.
