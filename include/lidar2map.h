@@ -316,7 +316,12 @@ typedef struct l2m_engine_info_t {
  * Point `i` starts at byte `i * stride_bytes` of `data`; each field is a native-endian IEEE
  * 754 `float` at its byte offset inside the point. No alignment is required. Extra bytes (e.g.
  * nuScenes' ring index) are ignored. For nuScenes `.pcd.bin` files (x, y, z, intensity, ring as
- * 5 floats): stride 20, offsets 0, 4, 8, 12 and no time lag.
+ * 5 floats): stride 20, offsets 0, 4, 8, 12, no time lag and intensity full scale 255.
+ *
+ * The SDK reads intensity as reflectivity on 0..1: each intensity is divided by
+ * `intensity_full_scale`, the value your sensor reports for full reflectivity (255 for
+ * nuScenes and Argoverse 2, 1 for KITTI's 0..1, 65535 for 16-bit channels). It has no default:
+ * 0 (a description that forgot it) is refused.
  */
 typedef struct l2m_point_buffer_t {
   /**
@@ -344,7 +349,7 @@ typedef struct l2m_point_buffer_t {
    */
   size_t z_offset;
   /**
-   * Byte offset of the intensity (as the sensor reports it; nuScenes 0..255).
+   * Byte offset of the intensity (as the sensor reports it; see `intensity_full_scale`).
    */
   size_t intensity_offset;
   /**
@@ -352,6 +357,11 @@ typedef struct l2m_point_buffer_t {
    * points have none (all points then have lag 0: one sweep).
    */
   ptrdiff_t time_lag_offset;
+  /**
+   * The stored intensity that means full reflectivity (255 for nuScenes and Argoverse 2,
+   * 1 for KITTI): intensities are divided by it. Must be finite and greater than 0.
+   */
+  float intensity_full_scale;
 } l2m_point_buffer_t;
 
 /**
@@ -888,11 +898,13 @@ void l2m_local_map_free(struct l2m_local_map_t *map);
 
 /**
  * A buffer description of `count` points with x, y, z, intensity as the first four floats of
- * each `stride_bytes`-byte point and no time lag.
+ * each `stride_bytes`-byte point, no time lag, and intensities whose full reflectivity is
+ * `intensity_full_scale` (255 for nuScenes `.pcd.bin` and Argoverse 2, 1 for KITTI).
  */
 struct l2m_point_buffer_t l2m_point_buffer_xyzi(const void *data,
                                                 size_t count,
-                                                size_t stride_bytes);
+                                                size_t stride_bytes,
+                                                float intensity_full_scale);
 
 #ifdef __cplusplus
 }  // extern "C"

@@ -63,9 +63,10 @@ pub fn run(args: &InferArgs) -> Result<()> {
     let load = t.elapsed();
     let meta = engine.meta();
     println!(
-        "model: {} ({}, {} classes, {} x {} cells at {} m, provider {}{})",
+        "model: {} ({}, intensity {}, {} classes, {} x {} cells at {} m, provider {}{})",
         args.model.display(),
         meta.precision.as_str(),
+        meta.intensity.as_str(),
         meta.classes.len(),
         meta.grid.rows(),
         meta.grid.cols(),
@@ -94,6 +95,10 @@ pub fn run(args: &InferArgs) -> Result<()> {
             cloud.dropped_points + cloud.len()
         );
     }
+    println!(
+        "intensity: stored values divided by {} (read as reflectivity 0..1)",
+        cloud.intensity_full_scale
+    );
     if args.ego_from_sensor.is_none() && format != PointFormat::Av2Feather {
         println!("note: {format} points are in the sensor frame; without --ego-from-sensor they are taken as ego-frame points");
     }

@@ -12,7 +12,12 @@ use crate::error::{FfiError, FfiResult};
 /// Point `i` starts at byte `i * stride_bytes` of `data`; each field is a native-endian IEEE
 /// 754 `float` at its byte offset inside the point. No alignment is required. Extra bytes (e.g.
 /// nuScenes' ring index) are ignored. For nuScenes `.pcd.bin` files (x, y, z, intensity, ring as
-/// 5 floats): stride 20, offsets 0, 4, 8, 12 and no time lag.
+/// 5 floats): stride 20, offsets 0, 4, 8, 12, no time lag and intensity full scale 255.
+///
+/// The SDK reads intensity as reflectivity on 0..1: each intensity is divided by
+/// `intensity_full_scale`, the value your sensor reports for full reflectivity (255 for
+/// nuScenes and Argoverse 2, 1 for KITTI's 0..1, 65535 for 16-bit channels). It has no default:
+/// 0 (a description that forgot it) is refused.
 #[allow(non_camel_case_types)]
 #[repr(C)]
 #[derive(Clone, Copy, Debug)]
@@ -29,20 +34,25 @@ pub struct l2m_point_buffer_t {
     pub y_offset: usize,
     /// Byte offset of z (metres).
     pub z_offset: usize,
-    /// Byte offset of the intensity (as the sensor reports it; nuScenes 0..255).
+    /// Byte offset of the intensity (as the sensor reports it; see `intensity_full_scale`).
     pub intensity_offset: usize,
     /// Byte offset of the time lag behind the keyframe (seconds), or a negative value when the
     /// points have none (all points then have lag 0: one sweep).
     pub time_lag_offset: isize,
+    /// The stored intensity that means full reflectivity (255 for nuScenes and Argoverse 2,
+    /// 1 for KITTI): intensities are divided by it. Must be finite and greater than 0.
+    pub intensity_full_scale: f32,
 }
 
 /// A buffer description of `count` points with x, y, z, intensity as the first four floats of
-/// each `stride_bytes`-byte point and no time lag.
+/// each `stride_bytes`-byte point, no time lag, and intensities whose full reflectivity is
+/// `intensity_full_scale` (255 for nuScenes `.pcd.bin` and Argoverse 2, 1 for KITTI).
 #[no_mangle]
 pub extern "C" fn l2m_point_buffer_xyzi(
     data: *const c_void,
     count: usize,
     stride_bytes: usize,
+    intensity_full_scale: f32,
 ) -> l2m_point_buffer_t {
     l2m_point_buffer_t {
         data,
@@ -53,6 +63,7 @@ pub extern "C" fn l2m_point_buffer_xyzi(
         z_offset: 8,
         intensity_offset: 12,
         time_lag_offset: -1,
+        intensity_full_scale,
     }
 }
 
@@ -81,6 +92,16 @@ pub(crate) unsafe fn read_points(
     }
     if buffer.stride_bytes == 0 {
         return Err(FfiError::invalid(function, "points->stride_bytes is 0"));
+    }
+    let full_scale = buffer.intensity_full_scale;
+    if !(full_scale.is_finite() && full_scale > 0.0) {
+        return Err(FfiError::invalid(
+            function,
+            format!(
+                "points->intensity_full_scale is {full_scale}: expected the intensity your sensor reports \
+                 for full reflectivity (255 for nuScenes and Argoverse 2, 1 for KITTI)"
+            ),
+        ));
     }
     let time_lag = usize::try_from(buffer.time_lag_offset).ok();
     let fields = [
@@ -140,7 +161,7 @@ pub(crate) unsafe fn read_points(
                 x_m,
                 y_m,
                 z_m,
-                intensity: read(base + buffer.intensity_offset),
+                intensity: read(base + buffer.intensity_offset) / full_scale,
                 time_lag_s: time_lag.map_or(0.0, |o| read(base + o)),
             }
         })
@@ -156,10 +177,18 @@ mod tests {
     fn strided_fields_are_read_and_checked() {
         // Two points of 6 floats: x y z i lag pad.
         let raw: [f32; 12] = [1.0, 2.0, 3.0, 4.0, 0.5, 9.0, 5.0, 6.0, 7.0, 8.0, 0.25, 9.0];
-        let mut b = l2m_point_buffer_xyzi(raw.as_ptr().cast(), 2, 24);
+        let mut b = l2m_point_buffer_xyzi(raw.as_ptr().cast(), 2, 24, 1.0);
         b.time_lag_offset = 16;
         let p = unsafe { read_points(&b, None, "t") }.unwrap();
         assert_eq!(p[1], Point { x_m: 5.0, y_m: 6.0, z_m: 7.0, intensity: 8.0, time_lag_s: 0.25 });
+        b.intensity_full_scale = 16.0;
+        assert_eq!(unsafe { read_points(&b, None, "t") }.unwrap()[1].intensity, 0.5);
+        for bad in [0.0, -1.0, f32::NAN, f32::INFINITY] {
+            b.intensity_full_scale = bad;
+            let e = unsafe { read_points(&b, None, "t") }.unwrap_err();
+            assert!(e.message.contains("intensity_full_scale") && e.message.contains("255"), "{}", e.message);
+        }
+        b.intensity_full_scale = 1.0;
         let shift = Pose::from_xy_yaw(10.0, 0.0, 0.0);
         let p = unsafe { read_points(&b, Some(&shift), "t") }.unwrap();
         assert_eq!(p[0].x_m, 11.0);

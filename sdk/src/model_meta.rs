@@ -32,8 +32,12 @@ pub const INPUT_POINT_CELL_INDEX: &str = "point_cell_index";
 /// Name of the logits output.
 pub const OUTPUT_LOGITS: &str = "logits";
 
-/// Version of this metadata schema.
-pub const FORMAT_VERSION: u32 = 1;
+/// Version of this metadata schema. Version 2 added [`IntensityConvention`]
+/// (`lidar2map.intensity`); version 1 files still load, as [`IntensityConvention::Legacy0To255`].
+pub const FORMAT_VERSION: u32 = 2;
+
+/// The oldest metadata schema this SDK loads.
+pub const OLDEST_FORMAT_VERSION: u32 = 1;
 
 /// Metadata key prefix.
 pub const KEY_PREFIX: &str = "lidar2map.";
@@ -111,6 +115,41 @@ pub struct Calibration {
     pub digest: String,
 }
 
+/// The scale of the `intensity` point feature a model was trained on (key
+/// `lidar2map.intensity`).
+///
+/// The SDK's readers give every point's intensity as reflectivity on 0..1
+/// ([`crate::points::intensity`]); the engine multiplies it by
+/// [`IntensityConvention::feature_scale`] before pillarization.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub enum IntensityConvention {
+    /// Reflectivity on 0..1, the readers' convention (`reflectivity_0_1`; format version 2).
+    #[serde(rename = "reflectivity_0_1")]
+    Reflectivity01,
+    /// The stored 0..255 values of nuScenes sweeps, as models of format version 1 were trained
+    /// (those files carry no `lidar2map.intensity`; the engine gives them intensity x 255).
+    #[serde(rename = "legacy_0_255")]
+    Legacy0To255,
+}
+
+impl IntensityConvention {
+    /// The name written into `lidar2map.intensity`.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            IntensityConvention::Reflectivity01 => crate::points::intensity::INTENSITY_CONVENTION,
+            IntensityConvention::Legacy0To255 => "legacy_0_255",
+        }
+    }
+
+    /// The factor from the readers' 0..1 intensity to the model's feature (1 or 255).
+    pub fn feature_scale(self) -> f32 {
+        match self {
+            IntensityConvention::Reflectivity01 => 1.0,
+            IntensityConvention::Legacy0To255 => crate::points::intensity::FULL_SCALE_U8,
+        }
+    }
+}
+
 /// Multi-sweep accumulation parameters the model was trained with.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct SweepSpec {
@@ -142,6 +181,9 @@ pub struct ModelMeta {
     pub sweeps: SweepSpec,
     /// Precision of the float tensors.
     pub precision: Precision,
+    /// The scale of the intensity feature ([`IntensityConvention::Legacy0To255`] exactly when
+    /// `format_version` is 1).
+    pub intensity: IntensityConvention,
     /// The training configuration, as JSON (opaque to the SDK).
     pub train_config: String,
     /// Identity of the checkpoint the model was exported from (e.g. a hash and step).
@@ -164,6 +206,9 @@ impl ModelMeta {
             (key("train_config"), self.train_config.clone()),
             (key("checkpoint"), self.checkpoint.clone()),
         ];
+        if self.format_version >= 2 {
+            props.push((key("intensity"), self.intensity.as_str().to_string()));
+        }
         if let Some(c) = &self.calibration {
             props.push((key("calibration"), json(c)));
         }
@@ -193,14 +238,50 @@ impl ModelMeta {
         };
         let format_version: u32 =
             get("format_version")?.parse().map_err(|_| parse("format_version", "an integer"))?;
-        if format_version != FORMAT_VERSION {
+        if !(OLDEST_FORMAT_VERSION..=FORMAT_VERSION).contains(&format_version) {
             return Err(Error::ModelMismatch {
                 path: path.to_path_buf(),
                 field: format!("metadata {}", key("format_version")),
-                expected: FORMAT_VERSION.to_string(),
-                found: format_version.to_string(),
+                expected: format!("{OLDEST_FORMAT_VERSION}..={FORMAT_VERSION}"),
+                found: if format_version > FORMAT_VERSION {
+                    format!("{format_version} (a newer lidar2map wrote it: update the SDK)")
+                } else {
+                    format_version.to_string()
+                },
             });
         }
+        let intensity = match (format_version, props.get(&key("intensity"))) {
+            (1, None) => IntensityConvention::Legacy0To255,
+            (1, Some(_)) => {
+                return Err(parse(
+                    "intensity",
+                    "absent in a format-version-1 file (the key came with version 2)",
+                ))
+            }
+            (_, None) => {
+                return Err(Error::ModelMismatch {
+                    path: path.to_path_buf(),
+                    field: format!("metadata {}", key("intensity")),
+                    expected: format!(
+                        "present from format version 2 (`{}`)",
+                        IntensityConvention::Reflectivity01.as_str()
+                    ),
+                    found: "missing (re-export the model with `lidar2map export`)".into(),
+                })
+            }
+            (_, Some(text)) if text == IntensityConvention::Reflectivity01.as_str() => {
+                IntensityConvention::Reflectivity01
+            }
+            (_, Some(_)) => {
+                return Err(parse(
+                    "intensity",
+                    &format!(
+                        "`{}` (reflectivity scaled to 0..1)",
+                        IntensityConvention::Reflectivity01.as_str()
+                    ),
+                ))
+            }
+        };
         let grid: GridSpec =
             serde_json::from_str(get("grid")?).map_err(|_| parse("grid", "a GridSpec JSON object"))?;
         grid.validate().map_err(|e| parse("grid", &format!("a valid grid ({e})")))?;
@@ -258,6 +339,7 @@ impl ModelMeta {
             point_features,
             sweeps,
             precision,
+            intensity,
             train_config: get("train_config")?.clone(),
             checkpoint: get("checkpoint")?.clone(),
             calibration,
@@ -298,6 +380,7 @@ mod tests {
             point_features: POINT_FEATURES.iter().map(|s| s.to_string()).collect(),
             sweeps: SweepSpec::REFERENCE,
             precision: Precision::Fp16,
+            intensity: IntensityConvention::Reflectivity01,
             train_config: "{}".into(),
             checkpoint: "test".into(),
             calibration: None,
@@ -358,6 +441,34 @@ mod tests {
         let mut props: HashMap<_, _> = m.to_props().into_iter().collect();
         props.insert("lidar2map.format_version".into(), "7".into());
         let e = ModelMeta::from_props(Path::new("m.onnx"), &props).unwrap_err().to_string();
-        assert!(e.contains("expected 1, found 7"), "{e}");
+        assert!(e.contains("expected 1..=2, found 7 (a newer lidar2map"), "{e}");
+    }
+
+    #[test]
+    fn the_intensity_convention_is_required_from_version_2_and_implied_before() {
+        let m = meta();
+        let props: HashMap<_, _> = m.to_props().into_iter().collect();
+        assert_eq!(props["lidar2map.intensity"], "reflectivity_0_1");
+        assert_eq!(m.intensity.feature_scale(), 1.0);
+        let mut missing = props.clone();
+        missing.remove("lidar2map.intensity");
+        let e = ModelMeta::from_props(Path::new("m.onnx"), &missing).unwrap_err().to_string();
+        assert!(e.contains("lidar2map.intensity") && e.contains("re-export"), "{e}");
+        let mut other = props.clone();
+        other.insert("lidar2map.intensity".into(), "raw".into());
+        let e = ModelMeta::from_props(Path::new("m.onnx"), &other).unwrap_err().to_string();
+        assert!(e.contains("reflectivity_0_1") && e.contains("raw"), "{e}");
+        // A version-1 file: no key, read as trained on 0..255, written back the same.
+        let mut v1 = missing;
+        v1.insert("lidar2map.format_version".into(), "1".into());
+        let legacy = ModelMeta::from_props(Path::new("m.onnx"), &v1).unwrap();
+        assert_eq!(legacy.intensity, IntensityConvention::Legacy0To255);
+        assert_eq!(legacy.intensity.feature_scale(), 255.0);
+        let round: HashMap<_, _> = legacy.to_props().into_iter().collect();
+        assert_eq!(round, v1);
+        let mut v1_with_key = v1;
+        v1_with_key.insert("lidar2map.intensity".into(), "reflectivity_0_1".into());
+        let e = ModelMeta::from_props(Path::new("m.onnx"), &v1_with_key).unwrap_err().to_string();
+        assert!(e.contains("version-1"), "{e}");
     }
 }

@@ -16,7 +16,7 @@
 //! | col | feature | value |
 //! |---|---|---|
 //! | 0..3 | `x_m`, `y_m`, `z_m` | the point, ego frame |
-//! | 3 | `intensity` | as given |
+//! | 3 | `intensity` | as given (the readers give 0..1: [`crate::points::intensity`]) |
 //! | 4 | `time_lag_s` | as given |
 //! | 5 | `pillar_point_count` | number of kept points in the pillar, as f32 |
 //! | 6..9 | `d{x,y,z}_from_pillar_centroid_m` | point − pillar centroid |

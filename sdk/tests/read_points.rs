@@ -59,13 +59,16 @@ fn nuscenes_lidar_top_sweep() {
     assert_eq!(cloud.len(), size / 20);
     assert_eq!(cloud.len(), 34_688);
     assert_eq!(cloud.ring.len(), cloud.len());
-    // HDL-32E: rings 0..=31, every one present; intensity 0..255; one sweep, no time lag.
+    // HDL-32E: rings 0..=31, every one present; intensity 0..255 stored, read as 0..1 (the
+    // brightest return exactly 1); one sweep, no time lag.
     let mut seen = [false; 32];
     for &r in &cloud.ring {
         seen[usize::from(r)] = true;
     }
     assert!(seen.iter().all(|&s| s), "rings seen: {seen:?}");
-    assert!(cloud.points.iter().all(|p| (0.0..=255.0).contains(&p.intensity) && p.time_lag_s == 0.0));
+    assert!(cloud.points.iter().all(|p| (0.0..=1.0).contains(&p.intensity) && p.time_lag_s == 0.0));
+    assert_eq!(cloud.points.iter().map(|p| p.intensity).fold(0.0, f32::max), 1.0);
+    assert_eq!(cloud.intensity_full_scale, 255.0);
     assert!(cloud.points.iter().all(|p| p.x_m.is_finite() && p.y_m.is_finite() && p.z_m.is_finite()));
     // Sensor frame: the LiDAR sits about 1.8 m above the road.
     let ground = ground_z_near(&cloud);
@@ -80,7 +83,10 @@ fn nuscenes_lidar_top_sweep() {
     assert_eq!(parse_nuscenes_bin(&bytes, "mem").unwrap(), cloud);
     // The first record, decoded by hand.
     let f = |i: usize| f32::from_le_bytes(bytes[4 * i..4 * i + 4].try_into().unwrap());
-    assert_eq!(cloud.points[0], Point { x_m: f(0), y_m: f(1), z_m: f(2), intensity: f(3), time_lag_s: 0.0 });
+    assert_eq!(
+        cloud.points[0],
+        Point { x_m: f(0), y_m: f(1), z_m: f(2), intensity: f(3) / 255.0, time_lag_s: 0.0 }
+    );
     assert_eq!(f32::from(cloud.ring[0]), f(4));
 }
 
@@ -97,6 +103,7 @@ fn kitti_pcds_with_padding() {
         assert_eq!(bytes.len() - header_bytes - points * 16, 3906, "{file}");
         // KITTI reflectance is 0..1; HDL-64E on the car roof, about 1.73 m above the road.
         assert!(cloud.points.iter().all(|p| (0.0..=1.0).contains(&p.intensity)), "{file}");
+        assert_eq!(cloud.intensity_full_scale, 1.0, "{file}: stored 0..1, read as stored");
         let ground = ground_z_near(&cloud);
         assert!((-2.0..-1.4).contains(&ground), "{file}: road height near the car {ground}");
         assert_eq!(parse_pcd(&bytes, file).unwrap(), cloud);
@@ -114,6 +121,11 @@ fn fast_gicp_pcds() {
         assert_eq!((cloud.len(), points), (expected, expected), "{file}");
         assert!(cloud.points.iter().all(|p| p.x_m.is_finite() && p.y_m.is_finite() && p.z_m.is_finite()));
         assert!(emptiest_quadrant_fraction(&cloud) > 0.05, "{file}");
+        // Float intensity stored on 0..255 (PCL's Velodyne convention, up to 215 here): by
+        // range, divided by 255 onto 0..1, the same scale as the KITTI scans beside them.
+        assert_eq!(cloud.intensity_full_scale, 255.0, "{file}");
+        let max = cloud.points.iter().map(|p| p.intensity).fold(0.0, f32::max);
+        assert!((0.5..=1.0).contains(&max), "{file}: brightest {max}");
     }
 }
 
@@ -253,7 +265,7 @@ fn xyzi_binary(points: &[[f32; 4]]) -> Vec<u8> {
 
 fn sample_points(n: usize) -> Vec<[f32; 4]> {
     (0..n)
-        .map(|i| [i as f32 * 0.5 - 3.0, (i % 7) as f32 - 2.25, -1.5 + i as f32 * 0.01, (i % 5) as f32])
+        .map(|i| [i as f32 * 0.5 - 3.0, (i % 7) as f32 - 2.25, -1.5 + i as f32 * 0.01, (i % 5) as f32 * 0.25])
         .collect()
 }
 
@@ -403,7 +415,8 @@ fn mixed_pcd(n: usize) -> MixedPcd {
             x_m: x as f32,
             y_m: y,
             z_m: z.to_f32(),
-            intensity: f32::from(intensity),
+            // A U 1 intensity field is read as 0..255.
+            intensity: f32::from(intensity) / 255.0,
             time_lag_s: 0.0,
         });
     }
@@ -495,18 +508,21 @@ fn pcd_encodings_and_field_types_agree() {
 
 #[test]
 fn pcd_every_scalar_type_for_a_required_field() {
-    for (ty, size, bytes, value) in [
-        ("U", 1, vec![200u8], 200.0),
-        ("U", 2, 60_000u16.to_le_bytes().to_vec(), 60_000.0),
-        ("U", 4, 70_000u32.to_le_bytes().to_vec(), 70_000.0),
-        ("U", 8, 12u64.to_le_bytes().to_vec(), 12.0),
-        ("I", 1, (-100i8).to_le_bytes().to_vec(), -100.0),
-        ("I", 2, (-30_000i16).to_le_bytes().to_vec(), -30_000.0),
-        ("I", 4, (-70_000i32).to_le_bytes().to_vec(), -70_000.0),
-        ("I", 8, (-12i64).to_le_bytes().to_vec(), -12.0),
-        ("F", 2, half::f16::from_f32(0.375).to_le_bytes().to_vec(), 0.375),
-        ("F", 4, 0.25f32.to_le_bytes().to_vec(), 0.25),
-        ("F", 8, 0.125f64.to_le_bytes().to_vec(), 0.125),
+    // The intensity's full scale: 255 for 8-bit integers, 65535 for 16-bit, by range otherwise
+    // (the largest value, 0 when all are negative, rounded up to 1, 255, 65535 or itself).
+    for (ty, size, bytes, value, full_scale) in [
+        ("U", 1, vec![200u8], 200.0, 255.0),
+        ("U", 2, 60_000u16.to_le_bytes().to_vec(), 60_000.0, 65_535.0),
+        ("U", 4, 70_000u32.to_le_bytes().to_vec(), 70_000.0, 70_000.0),
+        ("U", 8, 12u64.to_le_bytes().to_vec(), 12.0, 255.0),
+        ("I", 1, (-100i8).to_le_bytes().to_vec(), -100.0, 255.0),
+        ("I", 2, (-30_000i16).to_le_bytes().to_vec(), -30_000.0, 65_535.0),
+        ("I", 4, (-70_000i32).to_le_bytes().to_vec(), -70_000.0, 1.0),
+        ("I", 8, (-12i64).to_le_bytes().to_vec(), -12.0, 1.0),
+        ("F", 2, half::f16::from_f32(0.375).to_le_bytes().to_vec(), 0.375, 1.0),
+        ("F", 4, 0.25f32.to_le_bytes().to_vec(), 0.25, 1.0),
+        ("F", 4, 100f32.to_le_bytes().to_vec(), 100.0, 255.0),
+        ("F", 8, 0.125f64.to_le_bytes().to_vec(), 0.125, 1.0),
     ] {
         let header = xyzi_header(1, "binary")
             .replace("SIZE 4 4 4 4", &format!("SIZE 4 4 4 {size}"))
@@ -515,7 +531,8 @@ fn pcd_every_scalar_type_for_a_required_field() {
         file.extend(&xyzi_binary(&[[1.0, 2.0, 3.0, 0.0]])[..12]);
         file.extend(&bytes);
         let cloud = parse_pcd(&file, "t.pcd").unwrap();
-        assert_eq!(cloud.points, as_points(&[[1.0, 2.0, 3.0, value]]), "{ty}{size}");
+        assert_eq!(cloud.points, as_points(&[[1.0, 2.0, 3.0, value / full_scale]]), "{ty}{size}");
+        assert_eq!(cloud.intensity_full_scale, full_scale, "{ty}{size}");
     }
     let header = xyzi_header(1, "binary").replace("SIZE 4 4 4 4", "SIZE 4 4 4 1");
     let msg = parse_pcd(header.as_bytes(), "f1.pcd").unwrap_err().to_string();
@@ -551,7 +568,8 @@ mod av2 {
             let mut seen = [false; 64];
             cloud.ring.iter().for_each(|&r| seen[usize::from(r)] = true);
             assert!(seen.iter().all(|&s| s), "{file}: lasers seen {seen:?}");
-            assert!(cloud.points.iter().all(|p| (0.0..=255.0).contains(&p.intensity) && p.time_lag_s == 0.0));
+            assert!(cloud.points.iter().all(|p| (0.0..=1.0).contains(&p.intensity) && p.time_lag_s == 0.0));
+            assert_eq!(cloud.intensity_full_scale, 255.0, "{file}: u8 intensity read as 0..1");
             // Ego frame: origin at the rear axle, a few decimetres above the road (the LiDAR
             // itself is about 1.9 m up), points all around it.
             let ground = ground_z_near(&cloud);
@@ -596,7 +614,7 @@ mod av2 {
             ("laser_number", laser),
         ];
         let expected =
-            as_points(&[[1.5, 0.5, -0.25, 0.0], [-2.0, 4.0, 0.0, 17.0], [30.25, -7.75, 2.0, 255.0]]);
+            as_points(&[[1.5, 0.5, -0.25, 0.0], [-2.0, 4.0, 0.0, 17.0 / 255.0], [30.25, -7.75, 2.0, 1.0]]);
         for compression in [None, Some(CompressionType::LZ4_FRAME)] {
             let cloud = parse_av2_feather(&feather(all.clone(), compression), "f32.feather").unwrap();
             assert_eq!(cloud.points, [expected.clone(), expected.clone()].concat(), "{compression:?}");

@@ -155,7 +155,7 @@ int main(int argc, char** argv) {
   }
   raw = read_file(argv[3], &raw_size);
   read_matrix(argv[4], ego_from_sensor);
-  points = l2m_point_buffer_xyzi(raw, raw_size / 20, 20);
+  points = l2m_point_buffer_xyzi(raw, raw_size / 20, 20, 255.0f);
   EXPECT_STATUS(l2m_engine_infer(engine, &points, ego_from_sensor, &local), L2M_OK, NULL);
   free(raw);
   if (local == NULL) return 1;

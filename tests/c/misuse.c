@@ -109,7 +109,7 @@ int main(int argc, char** argv) {
 
   /* Inference. */
   raw = read_file(argv[3], &raw_size);
-  points = l2m_point_buffer_xyzi(raw, raw_size / 20, 20);
+  points = l2m_point_buffer_xyzi(raw, raw_size / 20, 20, 255.0f);
   EXPECT_STATUS(l2m_engine_infer(NULL, &points, NULL, &m), L2M_ERR_NULL_POINTER, "engine");
   EXPECT_STATUS(l2m_engine_infer(engine, NULL, NULL, &m), L2M_ERR_NULL_POINTER, "points");
   EXPECT_STATUS(l2m_engine_infer(engine, &points, NULL, NULL), L2M_ERR_NULL_POINTER, "out_map");
@@ -125,6 +125,9 @@ int main(int argc, char** argv) {
   p = points;
   p.stride_bytes = 12; /* intensity at 12..16 does not fit */
   EXPECT_STATUS(l2m_engine_infer(engine, &p, NULL, &m), L2M_ERR_INVALID_ARGUMENT, "intensity_offset");
+  p = points;
+  p.intensity_full_scale = 0.0f; /* a description that forgot it */
+  EXPECT_STATUS(l2m_engine_infer(engine, &p, NULL, &m), L2M_ERR_INVALID_ARGUMENT, "intensity_full_scale");
   p = points;
   p.time_lag_offset = 20; /* beyond the 20-byte point */
   EXPECT_STATUS(l2m_engine_infer(engine, &p, NULL, &m), L2M_ERR_INVALID_ARGUMENT, "time_lag_offset");

@@ -169,7 +169,7 @@ int main(int argc, char** argv) {
     for (double v; matrix >> v;) ego_from_sensor.push_back(v);
     expect(ego_from_sensor.size() == 16, "16 matrix values");
 
-    const l2m_point_buffer_t points = l2m_point_buffer_xyzi(raw.data(), raw.size() / 20, 20);
+    const l2m_point_buffer_t points = l2m_point_buffer_xyzi(raw.data(), raw.size() / 20, 20, 255.0f);
     lidar2map::LocalMap map = engine.infer(points, ego_from_sensor.data());
     const l2m_local_map_info_t map_info = map.info();
     const std::size_t cells = map_info.grid.rows * map_info.grid.cols;

@@ -5,7 +5,7 @@ use std::time::Duration;
 
 use lidar2map::engine::Engine;
 use lidar2map::local_map::LocalMap;
-use lidar2map::model_meta::{map_classes, ModelMeta, Precision};
+use lidar2map::model_meta::{map_classes, IntensityConvention, ModelMeta, Precision};
 use lidar2map::pillars::{pillarize, Pillarizer};
 use lidar2map::points::{read_points, Point, PointFormat};
 use lidar2map::render::{read_labels_png, render_local_map, write_labels_png};
@@ -110,6 +110,57 @@ fn a_model_whose_metadata_grid_was_edited_is_refused_naming_the_grid() {
     let msg = e.to_string();
     assert!(msg.contains("lidar2map.grid"), "{msg}");
     assert!(msg.contains("expected [1, 4, 200, 400], found [1, 4, 100, 200]"), "{msg}");
+}
+
+#[test]
+fn a_model_of_the_version_1_schema_loads_and_sees_intensity_on_0_to_255() {
+    // Version 1 files carry no lidar2map.intensity; their students were trained on the
+    // stored 0..255 values of nuScenes sweeps, so the engine scales the readers' 0..1 by 255.
+    let (dir, models) = export();
+    let current = Engine::builder(&models.fp32).commit().unwrap();
+    assert_eq!(current.meta().intensity, IntensityConvention::Reflectivity01);
+    let mut meta = current.meta().clone();
+    meta.format_version = 1;
+    meta.intensity = IntensityConvention::Legacy0To255;
+    let mut proto = load_proto(&models.fp32);
+    rewrite::set_metadata(&mut proto, &meta);
+    assert!(proto.metadata_props.iter().all(|p| p.key != "lidar2map.intensity"));
+    let path = save_proto(&proto, &dir.path().join("v1.onnx"));
+    let legacy = Engine::builder(&path).commit().unwrap();
+    assert_eq!(legacy.meta().intensity, IntensityConvention::Legacy0To255);
+
+    // The real nuScenes sweep, read (0..1): the v1 model's logits are those of its graph on
+    // the stored 0..255 values, and differ from the current model's on 0..1.
+    let points = nuscenes_points_in_ego();
+    assert!(points.iter().all(|p| (0.0..=1.0).contains(&p.intensity)));
+    let (legacy_map, _) = legacy.infer_points(&points).unwrap();
+    let stored: Vec<Point> = points.iter().map(|p| Point { intensity: p.intensity * 255.0, ..*p }).collect();
+    let by_hand = current.run_logits(&pillarize(&stored, &current.meta().grid).unwrap()).unwrap();
+    let on_unit = current.run_logits(&pillarize(&points, &current.meta().grid).unwrap()).unwrap();
+    let legacy_logits = legacy.run_logits(&pillarize(&stored, &legacy.meta().grid).unwrap()).unwrap();
+    assert_eq!(legacy_logits, by_hand);
+    let expected =
+        LocalMap::from_logits(current.meta().grid, current.meta().classes.clone(), &by_hand).unwrap();
+    assert_eq!(legacy_map.labels(), expected.labels());
+    let max_diff = by_hand.iter().zip(&on_unit).map(|(a, b)| (a - b).abs()).fold(0.0f32, f32::max);
+    assert!(max_diff > 1e-3, "intensity x 255 must change the logits, max diff {max_diff}");
+
+    // A version-2 file without the key is refused, saying how to fix it.
+    let mut meta = current.meta().clone();
+    meta.format_version = 2;
+    let mut proto = load_proto(&models.fp32);
+    rewrite::set_metadata(&mut proto, &meta);
+    proto.metadata_props.retain(|p| p.key != "lidar2map.intensity");
+    let path = save_proto(&proto, &dir.path().join("v2-without-intensity.onnx"));
+    let e = Engine::builder(&path).commit().unwrap_err();
+    assert_eq!(e.code(), ErrorCode::ModelMismatch, "{e}");
+    let msg = e.to_string();
+    assert!(
+        msg.contains("v2-without-intensity.onnx")
+            && msg.contains("lidar2map.intensity")
+            && msg.contains("re-export"),
+        "{msg}"
+    );
 }
 
 #[test]

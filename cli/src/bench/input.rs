@@ -85,7 +85,7 @@ pub fn synthetic_sweep(num_points: usize) -> Vec<Point> {
                 x_m: range_m * azimuth_rad.cos(),
                 y_m: range_m * azimuth_rad.sin(),
                 z_m,
-                intensity: (azimuth_rad * 7.0).sin().abs() * 100.0,
+                intensity: (azimuth_rad * 7.0).sin().abs() * 0.4,
                 time_lag_s: 0.0,
             }
         })

@@ -158,7 +158,7 @@ pub fn render_bev(layers: &BevLayers<'_>, scale: usize) -> Picture {
     };
     for p in layers.points_in_ego {
         if let Some((r, c)) = grid.cell_of(p.x_m, p.y_m, p.z_m) {
-            let g = (90.0 + p.intensity.clamp(0.0, 100.0) * 1.6) as u8;
+            let g = (90.0 + p.intensity.clamp(0.0, 0.4) * 400.0) as u8;
             cell(&mut pic, r, c, [g, g, g]);
         }
     }

@@ -105,9 +105,24 @@ pub fn trim_points(points_in_ego: &[Point], max_points: usize) -> Cow<'_, [Point
     Cow::Owned(v)
 }
 
+/// The points with their intensity multiplied by `scale` (a model of an older metadata schema
+/// trained on 0..255: [`crate::model_meta::IntensityConvention`]); borrowed when `scale` is 1.
+fn scale_intensity(points: Cow<'_, [Point]>, scale: f32) -> Cow<'_, [Point]> {
+    if scale == 1.0 {
+        return points;
+    }
+    let mut owned = points.into_owned();
+    for p in &mut owned {
+        p.intensity *= scale;
+    }
+    Cow::Owned(owned)
+}
+
 impl Engine {
     /// Runs the model on pillars (made on this model's grid) and returns the raw logits. The
-    /// features may be f32 or, for an FP16 model, f16 ([`Pillars::features_f16`]).
+    /// features may be f32 or, for an FP16 model, f16 ([`Pillars::features_f16`]). The
+    /// pillars' intensity must already be on the model's scale (x
+    /// [`crate::model_meta::IntensityConvention::feature_scale`]; 1 for current models).
     ///
     /// # Shapes
     /// - returns `[classes, rows, cols]`.
@@ -130,15 +145,17 @@ impl Engine {
     }
 
     /// The whole frame: trims to the model's `sweeps.max_points` (current sweep first, i.e.
-    /// keeping the smallest time lags), pillarizes on the model's grid, runs, and returns the
-    /// local map with the time of each stage.
+    /// keeping the smallest time lags), scales the intensity (0..1, as the readers give it) to
+    /// the model's [`crate::model_meta::IntensityConvention`], pillarizes on the model's grid,
+    /// runs, and returns the local map with the time of each stage.
     ///
     /// # Errors
     /// As [`crate::pillars::pillarize`] and [`Engine::run_model_inputs`].
     pub fn infer_points(&self, points_in_ego: &[Point]) -> Result<(LocalMap, FrameTimings)> {
         let t0 = Instant::now();
         let max_points = self.meta.sweeps.max_points as usize;
-        let kept = trim_points(points_in_ego, max_points);
+        let kept =
+            scale_intensity(trim_points(points_in_ego, max_points), self.meta.intensity.feature_scale());
         let (run, stats, num_pillars, t1) =
             self.pillarizers.with_pillars(&kept, &self.meta.grid, self.meta.precision, |pillars| {
                 let t1 = Instant::now();

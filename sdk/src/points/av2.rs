@@ -1,6 +1,7 @@
 //! Argoverse 2 LiDAR sweeps: Arrow IPC files (Feather v2), usually LZ4-frame compressed.
 //!
-//! Columns used: `x`, `y`, `z` (f16 or f32, metres, ego frame), `intensity` (u8 or f32),
+//! Columns used: `x`, `y`, `z` (f16 or f32, metres, ego frame), `intensity` (u8 or f32, on
+//! 0..255: divided by 255, [`super::intensity`]),
 //! `laser_number` (u8 or u16, optional: the ring). `offset_ns` (the point's time within the
 //! sweep) is not read: a file is one sweep and gets `time_lag_s` 0.
 
@@ -14,6 +15,7 @@ use arrow_array::{Array, ArrayRef, RecordBatch};
 use arrow_ipc::reader::FileReader;
 use arrow_schema::{DataType, Schema};
 
+use super::intensity::FULL_SCALE_U8;
 use super::io::CHUNK_BYTES;
 use super::{check_point_count, Point, PointCloud, MAX_POINTS_PER_FILE};
 use crate::{Error, Result};
@@ -100,7 +102,7 @@ fn decode<R: Read + Seek>(mut reader: R, len_bytes: u64, name: &Path) -> Result<
     let mut cloud = PointCloud {
         points: Vec::with_capacity(rows),
         ring: if ring_column.is_some() { Vec::with_capacity(rows) } else { Vec::new() },
-        dropped_points: 0,
+        ..PointCloud::default()
     };
     for batch in batches {
         let batch = batch.map_err(|e| arrow_error(name, e))?;
@@ -112,6 +114,8 @@ fn decode<R: Read + Seek>(mut reader: R, len_bytes: u64, name: &Path) -> Result<
         }
         push_batch(&batch, ring_column.is_some(), &mut cloud, name)?;
     }
+    // Argoverse 2 stores intensity on 0..255 (u8; an f32 column on the same scale).
+    cloud.normalise_intensity(FULL_SCALE_U8);
     Ok(cloud)
 }
 

@@ -3,12 +3,14 @@
 use std::io::Read;
 use std::path::Path;
 
+use super::intensity::{full_scale_by_range, FULL_SCALE_U8};
 use super::io::{open, read_exact, CHUNK_BYTES};
 use super::{check_point_count, Point, PointCloud};
 use crate::{Error, Result};
 
 /// Reads a nuScenes `.pcd.bin` sweep: N records of 5 little-endian f32 (x, y, z in metres in
-/// the LiDAR sensor frame, intensity 0..255, ring index). Fills [`PointCloud::ring`];
+/// the LiDAR sensor frame, intensity 0..255, ring index). Fills [`PointCloud::ring`]; the
+/// intensity is divided by 255 ([`super::intensity`]);
 /// `time_lag_s` is 0. A point whose ring value is not a laser index (a whole number in
 /// 0..=65535) is dropped and counted in [`PointCloud::dropped_points`]; a file where that is
 /// so of most points is not a nuScenes sweep (a KITTI scan read as one, say) and is refused.
@@ -34,7 +36,9 @@ pub fn parse_nuscenes_bin(bytes: &[u8], name: impl AsRef<Path>) -> Result<PointC
 }
 
 /// Reads a KITTI `.bin` scan: N records of 4 little-endian f32 (x, y, z in metres in the
-/// Velodyne frame, reflectance 0..1). [`PointCloud::ring`] stays empty; `time_lag_s` is 0.
+/// Velodyne frame, reflectance 0..1). [`PointCloud::ring`] stays empty; `time_lag_s` is 0. A
+/// scan whose intensities exceed 1 (another sensor's 0..255 in KITTI's layout) is divided by
+/// its full scale by range ([`super::intensity`]).
 ///
 /// # Errors
 /// [`Error::Format`] for a 0-byte file ("no points") or a size that is not a multiple of 16
@@ -79,7 +83,7 @@ fn decode<const F: usize>(mut reader: impl Read, len_bytes: u64, name: &Path) ->
     let mut cloud = PointCloud {
         points: Vec::with_capacity(n),
         ring: if F == 5 { Vec::with_capacity(n) } else { Vec::new() },
-        dropped_points: 0,
+        ..PointCloud::default()
     };
     // The first point whose ring is not a laser index: (index, value).
     let mut first_bad_ring: Option<(usize, f32)> = None;
@@ -130,6 +134,8 @@ fn decode<const F: usize>(mut reader: impl Read, len_bytes: u64, name: &Path) ->
             ),
         ));
     }
+    let full_scale = if F == 5 { FULL_SCALE_U8 } else { full_scale_by_range(&cloud.points) };
+    cloud.normalise_intensity(full_scale);
     Ok(cloud)
 }
 

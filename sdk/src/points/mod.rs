@@ -29,6 +29,7 @@
 mod av2;
 mod bin;
 mod format;
+pub mod intensity;
 mod io;
 mod lzf;
 mod pcd;
@@ -60,14 +61,15 @@ pub struct Point {
     pub y_m: f32,
     /// z, metres.
     pub z_m: f32,
-    /// Reflectance as the sensor reports it (nuScenes and AV2: 0..255; KITTI: 0..1).
+    /// Reflectivity scaled to 0..1 ([`intensity::INTENSITY_CONVENTION`]): the readers divide
+    /// what the file stores by its full scale (nuScenes and AV2: 255; see [`intensity`]).
     pub intensity: f32,
     /// Time lag behind the keyframe, seconds (0 for the keyframe's own sweep).
     pub time_lag_s: f32,
 }
 
 /// A point cloud, with the ring (laser) index of each point when the file has one.
-#[derive(Clone, Debug, Default, PartialEq)]
+#[derive(Clone, Debug, PartialEq)]
 pub struct PointCloud {
     /// The points.
     pub points: Vec<Point>,
@@ -76,9 +78,25 @@ pub struct PointCloud {
     /// Records the reader dropped rather than refuse the file: nuScenes points whose ring
     /// value is not a laser index (one corrupt value should not cost a frame).
     pub dropped_points: usize,
+    /// The stored intensity that the reader read as 1.0 (its points' intensities were divided
+    /// by it): 255 for nuScenes and Argoverse 2, 1 for a 0..1 file (see [`intensity`]).
+    pub intensity_full_scale: f32,
+}
+
+impl Default for PointCloud {
+    fn default() -> Self {
+        PointCloud { points: Vec::new(), ring: Vec::new(), dropped_points: 0, intensity_full_scale: 1.0 }
+    }
 }
 
 impl PointCloud {
+    /// Divides the stored intensities by `full_scale` and records it
+    /// ([`PointCloud::intensity_full_scale`]).
+    pub(crate) fn normalise_intensity(&mut self, full_scale: f32) {
+        intensity::normalise(&mut self.points, full_scale);
+        self.intensity_full_scale = full_scale;
+    }
+
     /// Number of points.
     pub fn len(&self) -> usize {
         self.points.len()

@@ -44,10 +44,10 @@ pub fn mix(a: [u8; 3], b: [u8; 3], t: f32) -> [u8; 3] {
     [m(a[0], b[0]), m(a[1], b[1]), m(a[2], b[2])]
 }
 
-/// A LiDAR point's colour from its intensity (nuScenes 0..255 scale: dark blue, cyan, green,
-/// yellow, red from 100 up).
+/// A LiDAR point's colour from its intensity (the readers' 0..1 reflectivity: dark blue, cyan,
+/// green, yellow, red from 0.4 up, i.e. 100 on nuScenes' 0..255).
 pub fn intensity_colour(intensity: f32) -> [u8; 3] {
-    let t = if intensity.is_nan() { 0.0 } else { (intensity / 100.0).clamp(0.0, 1.0) };
+    let t = if intensity.is_nan() { 0.0 } else { (intensity / 0.4).clamp(0.0, 1.0) };
     let stops: [(f32, [f32; 3]); 5] = [
         (0.0, [40.0, 50.0, 160.0]),
         (0.12, [40.0, 150.0, 230.0]),
@@ -110,7 +110,7 @@ mod tests {
     #[test]
     fn intensity_colours_run_blue_to_red() {
         assert_eq!(intensity_colour(0.0), [40, 50, 160]);
-        assert_eq!(intensity_colour(255.0), [240, 40, 30]);
+        assert_eq!(intensity_colour(1.0), [240, 40, 30]);
         assert_eq!(intensity_colour(f32::NAN), [40, 50, 160]);
     }
 }

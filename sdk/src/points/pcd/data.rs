@@ -3,7 +3,8 @@
 use std::io::{BufRead, Read};
 use std::path::Path;
 
-use super::header::{Field, Header, REQUIRED_FIELDS};
+use super::header::{Field, Header, Scalar, REQUIRED_FIELDS};
+use crate::points::intensity::{full_scale_by_range, FULL_SCALE_U16, FULL_SCALE_U8};
 use crate::points::io::{read_exact, CHUNK_BYTES};
 use crate::points::{lzf, Point, PointCloud, MAX_POINTS_PER_FILE};
 use crate::{Error, Result};
@@ -26,6 +27,20 @@ fn kept_fields(header: &Header) -> Result<[&Field; 4]> {
 fn point_from(values: [f32; 4]) -> Point {
     let [x_m, y_m, z_m, intensity] = values;
     Point { x_m, y_m, z_m, intensity, time_lag_s: 0.0 }
+}
+
+/// The cloud of `points` with their intensity normalised by the intensity field's type: 8-bit
+/// integers by 255, 16-bit by 65535, anything else by range ([`crate::points::intensity`]).
+fn cloud_of(points: Vec<Point>, header: &Header) -> PointCloud {
+    let scalar = header.fields.get(header.xyzi[3]).map(|f| f.scalar);
+    let full_scale = match scalar {
+        Some(Scalar::U8 | Scalar::I8) => FULL_SCALE_U8,
+        Some(Scalar::U16 | Scalar::I16) => FULL_SCALE_U16,
+        _ => full_scale_by_range(&points),
+    };
+    let mut cloud = PointCloud { points, ..PointCloud::default() };
+    cloud.normalise_intensity(full_scale);
+    cloud
 }
 
 fn corrupt(what: &str) -> Error {
@@ -70,7 +85,7 @@ pub(super) fn decode_binary(
         }
     }
     check_zero_padding(&mut reader, data_bytes - needed, header, name)?;
-    Ok(PointCloud { points, ring: Vec::new(), dropped_points: 0 })
+    Ok(cloud_of(points, header))
 }
 
 /// Trailing bytes of at least one record must be zeros; otherwise the header's POINTS is short.
@@ -167,7 +182,7 @@ pub(super) fn decode_compressed(
         }
         points.push(point_from(values));
     }
-    Ok(PointCloud { points, ring: Vec::new(), dropped_points: 0 })
+    Ok(cloud_of(points, header))
 }
 
 /// `DATA ascii`: one point per line, `values_per_point` numbers separated by white space.
@@ -238,7 +253,7 @@ pub(super) fn decode_ascii(
             ));
         }
     }
-    Ok(PointCloud { points, ring: Vec::new(), dropped_points: 0 })
+    Ok(cloud_of(points, header))
 }
 
 /// Reads the next line into `line` (false at the end of the input), counting lines.

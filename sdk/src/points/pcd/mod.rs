@@ -16,7 +16,9 @@ use crate::{Error, Result};
 /// the types F 2/4/8, U or I 1/2/4/8, converted to f32); every other field (`ring`, `time`,
 /// `rgb`, `_` padding, any COUNT) is skipped. Points are in the file's (sensor) frame:
 /// `VIEWPOINT` is not applied. [`PointCloud::ring`] stays empty and `time_lag_s` is 0.
-/// `POINTS 0` reads as an empty cloud.
+/// `POINTS 0` reads as an empty cloud. The intensity is normalised to 0..1 by its field's type
+/// (8-bit integers by 255, 16-bit by 65535, floats and wider integers by range: see
+/// [`super::intensity`]).
 ///
 /// Bytes after the points are accepted when they are zero padding (as KITTI conversions
 /// have) or shorter than one record; a further whole record of non-zero bytes (binary) or a
