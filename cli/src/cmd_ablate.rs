@@ -7,18 +7,17 @@ use std::time::Instant;
 
 use clap::Args;
 use lidar2map::{Error, Result};
+use lidar2map_export::data::source::Dataset;
 use lidar2map_export::model::params::trainable_params;
 use lidar2map_export::train::{prepare_dataset, train, Distillation, RunOptions, TrainConfig};
-
-use crate::cmd_train::find_version;
 
 /// Arguments of `lidar2map ablate`.
 #[derive(Debug, Args)]
 pub struct AblateArgs {
-    /// Dataset root in the nuScenes layout.
+    /// The dataset: a nuScenes root or Argoverse 2 logs (see `lidar2map train --data`).
     #[arg(long)]
     pub data: PathBuf,
-    /// Table folder name; by default the only `v1.0-*` folder in <DATA>.
+    /// nuScenes table folder name; by default the only `v1.0-*` folder in <DATA>.
     #[arg(long)]
     pub version: Option<String>,
     /// Base preset (default cpu_demo).
@@ -52,7 +51,8 @@ pub fn run(args: &AblateArgs) -> Result<()> {
         return Err(Error::InvalidArgument("ablate: --steps must be >= 1".into()));
     }
     let base = TrainConfig::preset(&args.preset)?;
-    let version = find_version(&args.data, args.version.as_deref())?;
+    let mut dataset = Dataset::open(&args.data, args.version.as_deref())?;
+    let described = dataset.describe();
     std::fs::create_dir_all(&args.out).map_err(|e| Error::io(&args.out, e))?;
     let mut table = String::from("| variant | student params | ");
     let classes = base.student.classes.clone();
@@ -71,7 +71,7 @@ pub fn run(args: &AblateArgs) -> Result<()> {
         config.val_every = args.steps;
         let slug: String = name.chars().map(|c| if c.is_ascii_alphanumeric() { c } else { '_' }).collect();
         let run_dir = args.out.join(&slug);
-        let set = prepare_dataset(&args.data, &version, &config, &args.out.join("prepared"))?;
+        let set = prepare_dataset(&mut dataset, &config, &args.out.join("prepared"))?;
         let start = Instant::now();
         let options = RunOptions { run_dir, resume: false, steps: None, stop_after: None, progress: true };
         let outcome = train(&config, &set, &options)?;
@@ -91,15 +91,15 @@ pub fn run(args: &AblateArgs) -> Result<()> {
         }
         let _ = writeln!(table, "{:.1} | {seconds:.0} |", 100.0 * report.miou);
         println!("{name}: mIoU {:.1} % in {seconds:.0} s", 100.0 * report.miou);
-        write_table(&args.out, &table, args.steps, &args.preset, &version)?;
+        write_table(&args.out, &table, args.steps, &args.preset, &described)?;
     }
     print!("{table}");
     Ok(())
 }
 
-fn write_table(out: &std::path::Path, table: &str, steps: usize, preset: &str, version: &str) -> Result<()> {
+fn write_table(out: &std::path::Path, table: &str, steps: usize, preset: &str, dataset: &str) -> Result<()> {
     let text = format!(
-        "# Ablation ({preset}, {steps} steps each, dataset version {version})\n\n\
+        "# Ablation ({preset}, {steps} steps each, dataset {dataset})\n\n\
          Validation IoU (%) of the student, argmax, summed over the validation keyframes.\n\n{table}"
     );
     let path = out.join("ablation.md");

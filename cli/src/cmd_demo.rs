@@ -20,6 +20,7 @@ use lidar2map::global_map::Storage;
 use lidar2map::metrics::IouAccumulator;
 use lidar2map::{Error, Result};
 use lidar2map_export::data::nuscenes::NuScenesDataset;
+use lidar2map_export::data::source::Dataset;
 use lidar2map_export::data::split::split_scenes;
 use lidar2map_export::data::synth::{generate, GenerateConfig};
 use lidar2map_export::onnx::int8::Int8Options;
@@ -112,6 +113,10 @@ fn stage_data(args: &DemoArgs, out: &Path, rows: &mut Vec<Row>) -> Result<Stamp>
         "towns": config.towns,
         "traffic": config.traffic,
         "pedestrians": config.pedestrians,
+        // The world's shape: a change of the generator's randomisation regenerates the data.
+        "sensor_randomisation": config.sensor_randomisation,
+        "sensors": format!("{:?}", config.sensors),
+        "paint_mix": format!("{:?}", config.paint_mix),
     });
     if let Some(stamp) = stage.fresh(&inputs) {
         rows.push(Row {
@@ -186,7 +191,11 @@ fn stage_train(args: &DemoArgs, out: &Path, data: &Stamp, rows: &mut Vec<Row>) -
         config.steps,
         if resume { " (resuming)" } else { "" }
     );
-    let set = prepare_dataset(&out.join("data"), VERSION, &config, &dir.join("prepared"))?;
+    let set = prepare_dataset(
+        &mut Dataset::open(&out.join("data"), Some(VERSION))?,
+        &config,
+        &dir.join("prepared"),
+    )?;
     DatasetRecord { data: out.join("data"), version: VERSION.into(), cache: dir.join("prepared") }
         .write(&dir)?;
     let options = RunOptions { run_dir: dir.clone(), resume, steps: None, stop_after: None, progress: true };
@@ -274,7 +283,7 @@ fn stage_evaluate(
         remove_dir(&out.join(stale))?;
     }
     let data_dir = out.join("data");
-    let dataset = NuScenesDataset::open(&data_dir, VERSION)?;
+    let dataset = Dataset::open(&data_dir, Some(VERSION))?;
     let split = split_scenes(&data_dir, &dataset.scene_names(), 0.2)?;
     let Some(map_scene) = split.val.first().cloned() else {
         return Err(Error::InvalidArgument(format!("{}: no validation scene", data_dir.display())));

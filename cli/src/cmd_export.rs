@@ -9,6 +9,7 @@ use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
 use lidar2map::engine::Engine;
 use lidar2map::{Error, Result};
+use lidar2map_export::data::source::Layout;
 use lidar2map_export::model::params::trainable_params;
 use lidar2map_export::model::StudentConfig;
 use lidar2map_export::onnx::compare::compare_engines;
@@ -19,8 +20,6 @@ use lidar2map_export::onnx::{
 };
 use lidar2map_export::train::checkpoint::load_student;
 use lidar2map_export::train::{prepare_dataset, DatasetRecord, TrainConfig};
-
-use crate::cmd_train::find_version;
 
 /// Arguments of `lidar2map export`.
 #[derive(Debug, Args)]
@@ -94,7 +93,10 @@ impl Int8Request {
         match (&self.calibration, run_dir) {
             (Some(data), _) => Ok(DatasetRecord {
                 data: data.clone(),
-                version: find_version(data, None)?,
+                version: match Layout::detect(data, None)? {
+                    Layout::NuScenes { version } => version,
+                    Layout::Av2 { .. } => String::new(),
+                },
                 cache: run_dir.map_or_else(|| out_dir.join("prepared"), |r| r.join("prepared")),
             }),
             (None, Some(run)) => DatasetRecord::read(run).map_err(|e| {
@@ -199,9 +201,13 @@ pub fn write_int8(
 ) -> Result<PathBuf> {
     let out_dir = exported.fp32.parent().unwrap_or(std::path::Path::new("."));
     let start = Instant::now();
-    let set = prepare_dataset(&record.data, &record.version, train_config, &record.cache)?;
+    let mut dataset = record.open()?;
+    let set = prepare_dataset(&mut dataset, train_config, &record.cache)?;
     let frames = calibration_frames(&set.train, request.frames);
-    let source = format!("{} ({}, training frames)", record.data.display(), record.version);
+    let source = match dataset.version() {
+        Some(version) => format!("{} ({version}, training frames)", record.data.display()),
+        None => format!("{} ({}, training frames)", record.data.display(), dataset.describe()),
+    };
     let (path, report) = export_int8(&exported.fp32, &frames, &source, &request.options, out_dir)?;
     println!(
         "  {} ({} bytes): {} of {} convolutions int8, {} activations uint8, {} batch norms folded; \

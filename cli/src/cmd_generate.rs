@@ -3,6 +3,8 @@
 use std::path::PathBuf;
 
 use lidar2map::{Error, Result};
+use lidar2map_export::data::synth::lidar::SensorModel;
+use lidar2map_export::data::synth::material::PaintMix;
 use lidar2map_export::data::synth::{generate, GenerateConfig};
 
 /// Options of `lidar2map generate`.
@@ -23,7 +25,7 @@ pub struct Args {
     /// Name of the table folder.
     #[arg(long, default_value = "v1.0-synth")]
     version: String,
-    /// Scene length in seconds (keyframes at 2 Hz, sweeps at 20 Hz).
+    /// Scene length in seconds (keyframes at 2 Hz, sweeps at the LiDAR's 20 or 10 Hz).
     #[arg(long, default_value_t = 20.0)]
     duration: f64,
     /// Camera image size, WIDTHxHEIGHT.
@@ -41,9 +43,37 @@ pub struct Args {
     /// Also write a PNG of one keyframe (LiDAR from above + the first camera) to this path.
     #[arg(long)]
     preview: Option<PathBuf>,
+    /// Domain randomisation of the LiDAR: `on` (each scene draws a model from --sensors, its
+    /// rotation rate, a mounting height of 1.6..2.1 m, noise and an intensity response, from
+    /// the seed) or `off` (every scene: nuScenes' HDL-32E, 1.84 m, 20 Hz, nominal response).
+    #[arg(long, default_value = "on", value_parser = parse_on_off, action = clap::ArgAction::Set)]
+    sensor_randomisation: bool,
+    /// LiDAR models scenes draw from when randomising, comma-separated: hdl32 (nuScenes HDL-32E),
+    /// av2 (Argoverse 2, 2 x VLP-32C), hdl64 (KITTI HDL-64E), os128 (Ouster OS1-128),
+    /// pandar128 (Hesai Pandar128).
+    #[arg(
+        long,
+        value_delimiter = ',',
+        default_value = "hdl32,av2,hdl64,os128,pandar128",
+        value_parser = SensorModel::parse
+    )]
+    sensors: Vec<SensorModel>,
+    /// Weights of the paint states each marking draws from (its LiDAR reflectivity; the camera
+    /// colour stays): `new=W,worn=W,faded=W,wet=W` (missing states weigh 0), or one state name,
+    /// e.g. `new` for bright paint everywhere.
+    #[arg(long, default_value = "new=0.35,worn=0.3,faded=0.25,wet=0.1", value_parser = PaintMix::parse)]
+    paint_states: PaintMix,
     /// Hide the progress bar.
     #[arg(long)]
     quiet: bool,
+}
+
+fn parse_on_off(s: &str) -> std::result::Result<bool, String> {
+    match s.trim().to_ascii_lowercase().as_str() {
+        "on" | "true" | "yes" | "1" => Ok(true),
+        "off" | "false" | "no" | "0" => Ok(false),
+        _ => Err(format!("expected on or off, found {s:?}")),
+    }
 }
 
 fn parse_size(s: &str) -> std::result::Result<(u32, u32), String> {
@@ -67,6 +97,9 @@ pub fn run(args: Args) -> Result<()> {
         pedestrians: args.pedestrians,
         progress: !args.quiet,
         preview: args.preview.clone(),
+        sensor_randomisation: args.sensor_randomisation,
+        sensors: args.sensors.clone(),
+        paint_mix: args.paint_states,
         ..GenerateConfig::default()
     };
     let report = generate(&cfg)?;
@@ -79,6 +112,8 @@ pub fn run(args: Args) -> Result<()> {
         "images": report.images,
         "annotations": report.annotations,
         "lidar_rays": report.lidar_rays,
+        "lidar_points_per_sweep": (report.lidar_points as f64 / report.sweeps.max(1) as f64).round(),
+        "scene_sensors": report.scene_sensors,
         "lidar_rays_per_s": report.lidar_rays_per_s().round(),
         "lidar_s_per_sweep": report.lidar_s / report.sweeps.max(1) as f64,
         "camera_rays": report.camera_rays,

@@ -63,10 +63,11 @@ pub fn run(args: &InferArgs) -> Result<()> {
     let load = t.elapsed();
     let meta = engine.meta();
     println!(
-        "model: {} ({}, intensity {}, {} classes, {} x {} cells at {} m, provider {}{})",
+        "model: {} ({}, intensity feature {} x {}, {} classes, {} x {} cells at {} m, provider {}{})",
         args.model.display(),
         meta.precision.as_str(),
-        meta.intensity.as_str(),
+        meta.intensity.points,
+        meta.intensity.feature_scale,
         meta.classes.len(),
         meta.grid.rows(),
         meta.grid.cols(),

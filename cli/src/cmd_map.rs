@@ -1,4 +1,5 @@
-//! `lidar2map map`: a student model over one scene's keyframes, fused into a global map.
+//! `lidar2map map`: a student model over one scene's frames (nuScenes keyframes, Argoverse 2
+//! sweeps), fused into a global map.
 
 use std::path::PathBuf;
 
@@ -6,10 +7,9 @@ use clap::Args;
 use lidar2map::engine::{Engine, Provider};
 use lidar2map::global_map::Storage;
 use lidar2map::{Error, Result};
-use lidar2map_export::data::nuscenes::NuScenesDataset;
+use lidar2map_export::data::source::Dataset;
 use lidar2map_export::onnx::write_atomic;
 
-use crate::cmd_train::find_version;
 use crate::scene::{class_ious, run_scene, write_scene_map, SceneOptions};
 
 /// Arguments of `lidar2map map`.
@@ -18,15 +18,16 @@ pub struct MapArgs {
     /// The student model (`.onnx` exported by `lidar2map export`).
     #[arg(long)]
     pub model: PathBuf,
-    /// Dataset root in the nuScenes layout (tables in <DATA>/<VERSION>/).
+    /// The dataset: a nuScenes root (tables in <DATA>/v1.0-*/), an Argoverse 2 log folder, or
+    /// a folder of AV2 logs (<split>/<log_id>/); detected from the layout.
     #[arg(long)]
     pub data: PathBuf,
-    /// Table folder name; by default the only `v1.0-*` folder in <DATA>.
+    /// nuScenes table folder name; by default the only `v1.0-*` folder in <DATA>.
     #[arg(long)]
     pub version: Option<String>,
-    /// The scene to map (nuScenes `scene.name`).
+    /// The scene to map (nuScenes `scene.name`, AV2 log id); optional when <DATA> holds one.
     #[arg(long)]
-    pub scene: String,
+    pub scene: Option<String>,
     /// Output folder: `map/` (tiles), `global_map.png`, `global_vs_truth.png`, `metrics.json`.
     #[arg(long)]
     pub out: PathBuf,
@@ -74,6 +75,8 @@ fn parse_clamp(text: &str) -> Result<(f32, f32)> {
 /// Runs `lidar2map map`.
 pub fn run(args: &MapArgs) -> Result<()> {
     let storage = parse_storage(&args.storage)?;
+    let mut dataset = Dataset::open(&args.data, args.version.as_deref())?;
+    let scene = dataset.resolve_scene(args.scene.as_deref())?;
     let mut builder = Engine::builder(&args.model)
         .with_provider(Provider::parse(&args.provider)?)
         .with_provider_fallback(true);
@@ -81,8 +84,7 @@ pub fn run(args: &MapArgs) -> Result<()> {
         builder = builder.with_threads(n);
     }
     let engine = builder.commit()?;
-    let version = find_version(&args.data, args.version.as_deref())?;
-    let dataset = NuScenesDataset::open(&args.data, &version)?;
+    dataset.set_sweeps_per_frame(engine.meta().sweeps.sweeps as usize);
     let options = SceneOptions {
         frames_dir: args.frames.then(|| args.out.join("frames")),
         progress: true,
@@ -90,12 +92,14 @@ pub fn run(args: &MapArgs) -> Result<()> {
         clamp: args.clamp.as_deref().map(parse_clamp).transpose()?,
         max_range_m: (args.max_range > 0.0).then_some(args.max_range),
     };
-    let mut result = run_scene(&engine, &dataset, &args.scene, &options)?;
-    write_scene_map(&mut result, &args.scene, &args.out)?;
+    let mut result = run_scene(&engine, &dataset, &scene, &options)?;
+    write_scene_map(&mut result, &scene, &args.out)?;
     let classes = &engine.meta().classes;
     let metrics = serde_json::json!({
         "model": args.model.display().to_string(),
-        "scene": args.scene,
+        "data": args.data.display().to_string(),
+        "dataset": dataset.describe(),
+        "scene": scene,
         "classes": classes,
         "keyframes": result.frames.len(),
         "single_frame": result.single_frame,
@@ -110,7 +114,7 @@ pub fn run(args: &MapArgs) -> Result<()> {
     write_atomic(&args.out.join("metrics.json"), text.as_bytes())?;
     println!(
         "{}: {} keyframes at {:.1} FPS (engine), fused into {} tiles",
-        args.scene,
+        scene,
         result.frames.len(),
         result.engine_fps,
         result.map.tile_count()

@@ -1,11 +1,12 @@
 //! `lidar2map train`: trains the student (with the camera teacher and distillation) on a
-//! nuScenes-layout dataset, or prints a model summary (`--summary`).
+//! nuScenes-layout dataset or Argoverse 2 logs, or prints a model summary (`--summary`).
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::time::Instant;
 
 use clap::Args;
 use lidar2map::{Error, Result};
+use lidar2map_export::data::source::Dataset;
 use lidar2map_export::train::summary::summarize;
 use lidar2map_export::train::{
     prepare_dataset, train, DatasetRecord, Distillation, RunOptions, TrainConfig, TRAIN_PRESETS,
@@ -14,10 +15,11 @@ use lidar2map_export::train::{
 /// Arguments of `lidar2map train`.
 #[derive(Debug, Args)]
 pub struct TrainArgs {
-    /// Dataset root in the nuScenes layout (tables in <DATA>/<VERSION>/).
+    /// The dataset: a nuScenes root (tables in <DATA>/v1.0-*/), an Argoverse 2 log folder, or
+    /// a folder of AV2 logs (<split>/<log_id>/); detected from the layout.
     #[arg(long)]
     pub data: Option<PathBuf>,
-    /// Table folder name; by default the only `v1.0-*` folder in <DATA>.
+    /// nuScenes table folder name; by default the only `v1.0-*` folder in <DATA>.
     #[arg(long)]
     pub version: Option<String>,
     /// Training configuration JSON (as written beside every checkpoint).
@@ -87,28 +89,6 @@ pub fn resolve_config(args: &TrainArgs) -> Result<TrainConfig> {
     Ok(config)
 }
 
-/// The table folder of a dataset: `version` or the only `v1.0-*` folder.
-pub fn find_version(data: &Path, version: Option<&str>) -> Result<String> {
-    if let Some(v) = version {
-        return Ok(v.to_string());
-    }
-    let entries = std::fs::read_dir(data).map_err(|e| Error::io(data, e))?;
-    let mut found: Vec<String> = entries
-        .filter_map(|e| e.ok())
-        .filter(|e| e.path().is_dir())
-        .map(|e| e.file_name().to_string_lossy().to_string())
-        .filter(|n| n.starts_with("v1.0-"))
-        .collect();
-    found.sort();
-    match found.as_slice() {
-        [one] => Ok(one.clone()),
-        _ => Err(Error::InvalidArgument(format!(
-            "dataset {}: expected exactly one v1.0-* table folder, found {found:?}; pass --version",
-            data.display()
-        ))),
-    }
-}
-
 fn print_summary(config: &TrainConfig) -> Result<()> {
     let rows = summarize(config)?;
     println!("{:<40} {:>14} {:>12}", "module", "parameters", "GMAC/frame");
@@ -148,15 +128,16 @@ pub fn run(args: &TrainArgs) -> Result<()> {
             "train: --data DIR and --out RUN_DIR are required (or --summary)".into(),
         ));
     };
-    let version = find_version(data, args.version.as_deref())?;
+    let mut dataset = Dataset::open(data, args.version.as_deref())?;
     let cache = args.cache.clone().unwrap_or_else(|| out.join("prepared"));
     let start = Instant::now();
-    let set = prepare_dataset(data, &version, &config, &cache)?;
-    DatasetRecord { data: data.clone(), version: version.clone(), cache: cache.clone() }.write(out)?;
+    let set = prepare_dataset(&mut dataset, &config, &cache)?;
+    DatasetRecord::of(&dataset, &cache).write(out)?;
     println!(
-        "prepared {} training and {} validation keyframes in {:.1} s (cache {})",
+        "prepared {} training and {} validation frames of {} in {:.1} s (cache {})",
         set.train.len(),
         set.val.len(),
+        dataset.describe(),
         start.elapsed().as_secs_f64(),
         cache.display()
     );

@@ -7,6 +7,7 @@ use clap::{Parser, Subcommand};
 mod bench;
 mod cmd_ablate;
 mod cmd_demo;
+mod cmd_eval;
 mod cmd_export;
 mod cmd_generate;
 mod cmd_infer;
@@ -40,6 +41,8 @@ enum Command {
     Infer(cmd_infer::InferArgs),
     /// Map one scene: the model over its keyframes, fused into a global map (tiles + PNG).
     Map(cmd_map::MapArgs),
+    /// Evaluate a model on a dataset's scenes (nuScenes or Argoverse 2): per-class IoU and mIoU.
+    Eval(cmd_eval::EvalArgs),
     /// Measure frames per second, per-stage time and SDK overhead of a model.
     Bench(bench::BenchArgs),
 }
@@ -54,6 +57,7 @@ fn main() -> ExitCode {
         Command::Export(args) => cmd_export::run(&args),
         Command::Infer(args) => cmd_infer::run(&args),
         Command::Map(args) => cmd_map::run(&args),
+        Command::Eval(args) => cmd_eval::run(&args),
         Command::Bench(args) => bench::run(&args),
     };
     match result {

@@ -1,9 +1,10 @@
-//! One dataset scene through the SDK: each keyframe's sweeps accumulated into its ego frame,
+//! One dataset scene (a nuScenes scene or an Argoverse 2 log, see [`Dataset`]) through the SDK:
+//! each frame's sweeps (a nuScenes keyframe, an AV2 sweep) accumulated into its ego frame,
 //! the student model run by the [`Engine`], the local maps scored against the ground truth and
 //! fused into a [`GlobalMap`] with the keyframes' ego poses; then the fused map scored against
 //! the ground truth of the world rectangle the drive covered.
 //!
-//! Used by `lidar2map map` and by the demo's last stage.
+//! Used by `lidar2map map`, `lidar2map eval` and by the demo's last stage.
 
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
@@ -21,9 +22,9 @@ use lidar2map::render::{
 use lidar2map::sweeps::{accumulate_sweeps, Sweep};
 use lidar2map::{Error, GridSpec, Result};
 use lidar2map_export::data::geometry::Rect;
-use lidar2map_export::data::nuscenes::NuScenesDataset;
 use lidar2map_export::data::rasterize::{rasterize_world_rect, MapGeometry, RasterOptions};
 use lidar2map_export::data::sample::{LidarSweep, SampleOptions, TrainingSample};
+use lidar2map_export::data::source::Dataset;
 use serde::Serialize;
 
 /// What to write besides the fused map.
@@ -150,20 +151,22 @@ fn truth_of_rect(
     Ok(labels.labels)
 }
 
-/// Runs `engine` over the keyframes of `scene` (see the [module docs](self)).
+/// Runs `engine` over the frames of `scene` (see the [module docs](self)). The frames hold
+/// the sweeps the dataset was set to ([`Dataset::set_sweeps_per_frame`]); the engine's sweep
+/// spec decides how many are accumulated.
 pub fn run_scene(
     engine: &Engine,
-    dataset: &NuScenesDataset,
+    dataset: &Dataset,
     scene: &str,
     options: &SceneOptions,
 ) -> Result<SceneResult> {
     let meta = engine.meta();
     let grid = meta.grid;
     let frames = dataset.scene_frames(scene)?;
-    let Some(first) = frames.first() else {
+    if frames.is_empty() {
         return Err(Error::InvalidArgument(format!("scene {scene}: no keyframes")));
-    };
-    let map_geometry = dataset.map_geometry(&first.location)?;
+    }
+    let map_geometry = dataset.scene_map(scene)?;
     if let Some(dir) = &options.frames_dir {
         std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
     }

@@ -32,8 +32,8 @@ pub const INPUT_POINT_CELL_INDEX: &str = "point_cell_index";
 /// Name of the logits output.
 pub const OUTPUT_LOGITS: &str = "logits";
 
-/// Version of this metadata schema. Version 2 added [`IntensityConvention`]
-/// (`lidar2map.intensity`); version 1 files still load, as [`IntensityConvention::Legacy0To255`].
+/// Version of this metadata schema. Version 2 added [`IntensitySpec`] (`lidar2map.intensity`);
+/// version 1 files still load, as [`IntensitySpec::format_1`].
 pub const FORMAT_VERSION: u32 = 2;
 
 /// The oldest metadata schema this SDK loads.
@@ -115,38 +115,33 @@ pub struct Calibration {
     pub digest: String,
 }
 
-/// The scale of the `intensity` point feature a model was trained on (key
-/// `lidar2map.intensity`).
+/// How a model's `intensity` point feature relates to the points it is given (key
+/// `lidar2map.intensity`, JSON `{"points": "reflectivity_0_1", "feature_scale": 255.0}`).
 ///
 /// The SDK's readers give every point's intensity as reflectivity on 0..1
-/// ([`crate::points::intensity`]); the engine multiplies it by
-/// [`IntensityConvention::feature_scale`] before pillarization.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
-pub enum IntensityConvention {
-    /// Reflectivity on 0..1, the readers' convention (`reflectivity_0_1`; format version 2).
-    #[serde(rename = "reflectivity_0_1")]
-    Reflectivity01,
-    /// The stored 0..255 values of nuScenes sweeps, as models of format version 1 were trained
-    /// (those files carry no `lidar2map.intensity`; the engine gives them intensity x 255).
-    #[serde(rename = "legacy_0_255")]
-    Legacy0To255,
+/// ([`crate::points::intensity`]); the feature is that times `feature_scale`, applied by
+/// [`crate::points::intensity::scaled_for_model`] in training and in the engine alike. The
+/// scale is a training choice: 255 keeps the feature on the range of the coordinates (a
+/// 0..1 feature beside metres learns far more slowly at the demo's budgets).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct IntensitySpec {
+    /// The convention of the points' intensity: always
+    /// [`crate::points::intensity::INTENSITY_CONVENTION`] (`reflectivity_0_1`).
+    pub points: String,
+    /// The factor from the points' intensity to the feature (finite, greater than 0).
+    pub feature_scale: f32,
 }
 
-impl IntensityConvention {
-    /// The name written into `lidar2map.intensity`.
-    pub fn as_str(self) -> &'static str {
-        match self {
-            IntensityConvention::Reflectivity01 => crate::points::intensity::INTENSITY_CONVENTION,
-            IntensityConvention::Legacy0To255 => "legacy_0_255",
-        }
+impl IntensitySpec {
+    /// Reflectivity 0..1 scaled by `feature_scale`.
+    pub fn reflectivity(feature_scale: f32) -> Self {
+        IntensitySpec { points: crate::points::intensity::INTENSITY_CONVENTION.into(), feature_scale }
     }
 
-    /// The factor from the readers' 0..1 intensity to the model's feature (1 or 255).
-    pub fn feature_scale(self) -> f32 {
-        match self {
-            IntensityConvention::Reflectivity01 => 1.0,
-            IntensityConvention::Legacy0To255 => crate::points::intensity::FULL_SCALE_U8,
-        }
+    /// What a model of format version 1 (no `lidar2map.intensity`) was trained on: nuScenes'
+    /// stored 0..255 values, i.e. reflectivity x 255.
+    pub fn format_1() -> Self {
+        IntensitySpec::reflectivity(crate::points::intensity::FULL_SCALE_U8)
     }
 }
 
@@ -181,9 +176,9 @@ pub struct ModelMeta {
     pub sweeps: SweepSpec,
     /// Precision of the float tensors.
     pub precision: Precision,
-    /// The scale of the intensity feature ([`IntensityConvention::Legacy0To255`] exactly when
+    /// The intensity feature's convention and scale ([`IntensitySpec::format_1`] when
     /// `format_version` is 1).
-    pub intensity: IntensityConvention,
+    pub intensity: IntensitySpec,
     /// The training configuration, as JSON (opaque to the SDK).
     pub train_config: String,
     /// Identity of the checkpoint the model was exported from (e.g. a hash and step).
@@ -207,7 +202,7 @@ impl ModelMeta {
             (key("checkpoint"), self.checkpoint.clone()),
         ];
         if self.format_version >= 2 {
-            props.push((key("intensity"), self.intensity.as_str().to_string()));
+            props.push((key("intensity"), json(&self.intensity)));
         }
         if let Some(c) = &self.calibration {
             props.push((key("calibration"), json(c)));
@@ -251,7 +246,7 @@ impl ModelMeta {
             });
         }
         let intensity = match (format_version, props.get(&key("intensity"))) {
-            (1, None) => IntensityConvention::Legacy0To255,
+            (1, None) => IntensitySpec::format_1(),
             (1, Some(_)) => {
                 return Err(parse(
                     "intensity",
@@ -262,24 +257,23 @@ impl ModelMeta {
                 return Err(Error::ModelMismatch {
                     path: path.to_path_buf(),
                     field: format!("metadata {}", key("intensity")),
-                    expected: format!(
-                        "present from format version 2 (`{}`)",
-                        IntensityConvention::Reflectivity01.as_str()
-                    ),
+                    expected: "present from format version 2".into(),
                     found: "missing (re-export the model with `lidar2map export`)".into(),
                 })
             }
-            (_, Some(text)) if text == IntensityConvention::Reflectivity01.as_str() => {
-                IntensityConvention::Reflectivity01
-            }
-            (_, Some(_)) => {
-                return Err(parse(
-                    "intensity",
-                    &format!(
-                        "`{}` (reflectivity scaled to 0..1)",
-                        IntensityConvention::Reflectivity01.as_str()
-                    ),
-                ))
+            (_, Some(text)) => {
+                let expected = format!(
+                    "{{\"points\": \"{}\", \"feature_scale\": a number > 0}}",
+                    crate::points::intensity::INTENSITY_CONVENTION
+                );
+                let spec: IntensitySpec =
+                    serde_json::from_str(text).map_err(|_| parse("intensity", &expected))?;
+                if spec.points != crate::points::intensity::INTENSITY_CONVENTION
+                    || !(spec.feature_scale.is_finite() && spec.feature_scale > 0.0)
+                {
+                    return Err(parse("intensity", &expected));
+                }
+                spec
             }
         };
         let grid: GridSpec =
@@ -380,7 +374,7 @@ mod tests {
             point_features: POINT_FEATURES.iter().map(|s| s.to_string()).collect(),
             sweeps: SweepSpec::REFERENCE,
             precision: Precision::Fp16,
-            intensity: IntensityConvention::Reflectivity01,
+            intensity: IntensitySpec::reflectivity(255.0),
             train_config: "{}".into(),
             checkpoint: "test".into(),
             calibration: None,
@@ -448,26 +442,31 @@ mod tests {
     fn the_intensity_convention_is_required_from_version_2_and_implied_before() {
         let m = meta();
         let props: HashMap<_, _> = m.to_props().into_iter().collect();
-        assert_eq!(props["lidar2map.intensity"], "reflectivity_0_1");
-        assert_eq!(m.intensity.feature_scale(), 1.0);
+        assert_eq!(props["lidar2map.intensity"], r#"{"points":"reflectivity_0_1","feature_scale":255.0}"#);
         let mut missing = props.clone();
         missing.remove("lidar2map.intensity");
         let e = ModelMeta::from_props(Path::new("m.onnx"), &missing).unwrap_err().to_string();
         assert!(e.contains("lidar2map.intensity") && e.contains("re-export"), "{e}");
-        let mut other = props.clone();
-        other.insert("lidar2map.intensity".into(), "raw".into());
-        let e = ModelMeta::from_props(Path::new("m.onnx"), &other).unwrap_err().to_string();
-        assert!(e.contains("reflectivity_0_1") && e.contains("raw"), "{e}");
+        for bad in [
+            "raw",
+            r#"{"points":"raw_0_255","feature_scale":1.0}"#,
+            r#"{"points":"reflectivity_0_1","feature_scale":0.0}"#,
+        ] {
+            let mut other = props.clone();
+            other.insert("lidar2map.intensity".into(), bad.into());
+            let e = ModelMeta::from_props(Path::new("m.onnx"), &other).unwrap_err().to_string();
+            assert!(e.contains("reflectivity_0_1") && e.contains("feature_scale") && e.contains(bad), "{e}");
+        }
         // A version-1 file: no key, read as trained on 0..255, written back the same.
         let mut v1 = missing;
         v1.insert("lidar2map.format_version".into(), "1".into());
         let legacy = ModelMeta::from_props(Path::new("m.onnx"), &v1).unwrap();
-        assert_eq!(legacy.intensity, IntensityConvention::Legacy0To255);
-        assert_eq!(legacy.intensity.feature_scale(), 255.0);
+        assert_eq!(legacy.intensity, IntensitySpec::format_1());
+        assert_eq!(legacy.intensity.feature_scale, 255.0);
         let round: HashMap<_, _> = legacy.to_props().into_iter().collect();
         assert_eq!(round, v1);
         let mut v1_with_key = v1;
-        v1_with_key.insert("lidar2map.intensity".into(), "reflectivity_0_1".into());
+        v1_with_key.insert("lidar2map.intensity".into(), props["lidar2map.intensity"].clone());
         let e = ModelMeta::from_props(Path::new("m.onnx"), &v1_with_key).unwrap_err().to_string();
         assert!(e.contains("version-1"), "{e}");
     }

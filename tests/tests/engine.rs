@@ -1,12 +1,14 @@
 //! End-to-end tests of the inference engine with models written by the real exporter.
 
+use std::borrow::Cow;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 use lidar2map::engine::Engine;
 use lidar2map::local_map::LocalMap;
-use lidar2map::model_meta::{map_classes, IntensityConvention, ModelMeta, Precision};
+use lidar2map::model_meta::{map_classes, IntensitySpec, ModelMeta, Precision};
 use lidar2map::pillars::{pillarize, Pillarizer};
+use lidar2map::points::intensity::scaled_for_model;
 use lidar2map::points::{read_points, Point, PointFormat};
 use lidar2map::render::{read_labels_png, render_local_map, write_labels_png};
 use lidar2map::ErrorCode;
@@ -29,6 +31,12 @@ fn load_proto(path: &Path) -> ModelProto {
 fn save_proto(model: &ModelProto, path: &Path) -> PathBuf {
     std::fs::write(path, model.write_to_bytes().unwrap()).unwrap();
     path.to_path_buf()
+}
+
+/// `points` (intensity 0..1, as the readers give it) as `engine` pillarizes them: intensity
+/// times the model's feature scale.
+fn for_model(engine: &Engine, points: &[Point]) -> Vec<Point> {
+    scaled_for_model(Cow::Borrowed(points), engine.meta().intensity.feature_scale).into_owned()
 }
 
 /// Deterministic pseudo-random model inputs: `n` points with features in [-1, 1).
@@ -113,43 +121,46 @@ fn a_model_whose_metadata_grid_was_edited_is_refused_naming_the_grid() {
 }
 
 #[test]
-fn a_model_of_the_version_1_schema_loads_and_sees_intensity_on_0_to_255() {
+fn the_intensity_feature_scale_of_the_metadata_is_applied_and_version_1_models_load() {
     // Version 1 files carry no lidar2map.intensity; their students were trained on the
-    // stored 0..255 values of nuScenes sweeps, so the engine scales the readers' 0..1 by 255.
+    // stored 0..255 values of nuScenes sweeps, i.e. the readers' 0..1 times 255.
     let (dir, models) = export();
     let current = Engine::builder(&models.fp32).commit().unwrap();
-    assert_eq!(current.meta().intensity, IntensityConvention::Reflectivity01);
-    let mut meta = current.meta().clone();
-    meta.format_version = 1;
-    meta.intensity = IntensityConvention::Legacy0To255;
-    let mut proto = load_proto(&models.fp32);
-    rewrite::set_metadata(&mut proto, &meta);
-    assert!(proto.metadata_props.iter().all(|p| p.key != "lidar2map.intensity"));
-    let path = save_proto(&proto, &dir.path().join("v1.onnx"));
-    let legacy = Engine::builder(&path).commit().unwrap();
-    assert_eq!(legacy.meta().intensity, IntensityConvention::Legacy0To255);
+    assert_eq!(current.meta().intensity, IntensitySpec::reflectivity(255.0));
+    let with_meta = |meta: &ModelMeta, name: &str| {
+        let mut proto = load_proto(&models.fp32);
+        rewrite::set_metadata(&mut proto, meta);
+        save_proto(&proto, &dir.path().join(name))
+    };
+    let mut v1 = current.meta().clone();
+    v1.format_version = 1;
+    v1.intensity = IntensitySpec::format_1();
+    let legacy = Engine::builder(with_meta(&v1, "v1.onnx")).commit().unwrap();
+    assert_eq!(legacy.meta().intensity.feature_scale, 255.0);
+    let mut unit = current.meta().clone();
+    unit.intensity = IntensitySpec::reflectivity(1.0);
+    let unit = Engine::builder(with_meta(&unit, "unit.onnx")).commit().unwrap();
 
-    // The real nuScenes sweep, read (0..1): the v1 model's logits are those of its graph on
-    // the stored 0..255 values, and differ from the current model's on 0..1.
+    // The real nuScenes sweep, read (0..1). Each engine's local map is its graph's on the
+    // points scaled by its feature scale; scales 255 and 1 give different logits.
     let points = nuscenes_points_in_ego();
     assert!(points.iter().all(|p| (0.0..=1.0).contains(&p.intensity)));
-    let (legacy_map, _) = legacy.infer_points(&points).unwrap();
+    let grid = current.meta().grid;
     let stored: Vec<Point> = points.iter().map(|p| Point { intensity: p.intensity * 255.0, ..*p }).collect();
-    let by_hand = current.run_logits(&pillarize(&stored, &current.meta().grid).unwrap()).unwrap();
-    let on_unit = current.run_logits(&pillarize(&points, &current.meta().grid).unwrap()).unwrap();
-    let legacy_logits = legacy.run_logits(&pillarize(&stored, &legacy.meta().grid).unwrap()).unwrap();
-    assert_eq!(legacy_logits, by_hand);
-    let expected =
-        LocalMap::from_logits(current.meta().grid, current.meta().classes.clone(), &by_hand).unwrap();
-    assert_eq!(legacy_map.labels(), expected.labels());
-    let max_diff = by_hand.iter().zip(&on_unit).map(|(a, b)| (a - b).abs()).fold(0.0f32, f32::max);
-    assert!(max_diff > 1e-3, "intensity x 255 must change the logits, max diff {max_diff}");
+    let on_stored = current.run_logits(&pillarize(&stored, &grid).unwrap()).unwrap();
+    let on_unit = current.run_logits(&pillarize(&points, &grid).unwrap()).unwrap();
+    let classes = current.meta().classes.clone();
+    for (engine, logits) in [(&current, &on_stored), (&legacy, &on_stored), (&unit, &on_unit)] {
+        let (map, _) = engine.infer_points(&points).unwrap();
+        let expected = LocalMap::from_logits(grid, classes.clone(), logits).unwrap();
+        assert_eq!(map.labels(), expected.labels());
+    }
+    let max_diff = on_stored.iter().zip(&on_unit).map(|(a, b)| (a - b).abs()).fold(0.0f32, f32::max);
+    assert!(max_diff > 1e-3, "the feature scale must change the logits, max diff {max_diff}");
 
     // A version-2 file without the key is refused, saying how to fix it.
-    let mut meta = current.meta().clone();
-    meta.format_version = 2;
     let mut proto = load_proto(&models.fp32);
-    rewrite::set_metadata(&mut proto, &meta);
+    rewrite::set_metadata(&mut proto, current.meta());
     proto.metadata_props.retain(|p| p.key != "lidar2map.intensity");
     let path = save_proto(&proto, &dir.path().join("v2-without-intensity.onnx"));
     let e = Engine::builder(&path).commit().unwrap_err();
@@ -226,7 +237,7 @@ fn nuscenes_sample_end_to_end() {
     assert_eq!(timings.total(), timings.pillarize + timings.run + timings.softmax_argmax);
 
     // The map is the softmax / argmax of the bare run on the same pillars.
-    let pillars = pillarize(&points, &grid).unwrap();
+    let pillars = pillarize(&for_model(&engine, &points), &grid).unwrap();
     assert_eq!(pillars.num_pillars, stats.pillars);
     let logits = engine.run_logits(&pillars).unwrap();
     assert_eq!(LocalMap::from_logits(grid, map_classes(), &logits).unwrap(), map);
@@ -263,7 +274,7 @@ fn av2_sweep_over_the_point_budget_is_trimmed_current_sweep_first() {
     assert_eq!(timings.stats.points_trimmed, points.len() - budget);
     assert_eq!(timings.stats.pillarization.points_in, budget);
     // One sweep has one time lag, so the first `budget` points are kept: as pillarizing them.
-    let kept = pillarize(&points[..budget], &engine.meta().grid).unwrap();
+    let kept = pillarize(&for_model(&engine, &points[..budget]), &engine.meta().grid).unwrap();
     assert_eq!(engine.infer_pillars(&kept).unwrap(), map);
 }
 
@@ -279,7 +290,8 @@ fn fp32_and_fp16_engines_agree_on_real_frames() {
     for (name, points) in [("nuscenes", nuscenes_points_in_ego()), ("av2", av2_points_in_ego())] {
         let (a, _) = e32.infer_points(&points).unwrap();
         let (b, _) = e16.infer_points(&points).unwrap();
-        let pillars = pillarize(&points[..points.len().min(81_920)], &e32.meta().grid).unwrap();
+        let kept = &points[..points.len().min(81_920)];
+        let pillars = pillarize(&for_model(&e32, kept), &e32.meta().grid).unwrap();
         let la = e32.run_logits(&pillars).unwrap();
         let lb = e16.run_logits(&pillars).unwrap();
         let range = la.iter().fold(0f32, |m, v| m.max(v.abs()));
@@ -307,9 +319,10 @@ fn fp32_and_fp16_engines_agree_on_real_frames() {
 #[test]
 fn fp16_features_buffer_kept_between_frames_changes_no_result() {
     let (_dir, models) = export();
-    let grid = Engine::builder(&models.fp16).commit().unwrap().meta().grid;
+    let probe = Engine::builder(&models.fp16).commit().unwrap();
+    let grid = probe.meta().grid;
     let frames = [nuscenes_points_in_ego(), av2_points_in_ego()]
-        .map(|points| pillarize(&points[..points.len().min(81_920)], &grid).unwrap());
+        .map(|points| pillarize(&for_model(&probe, &points[..points.len().min(81_920)]), &grid).unwrap());
     assert_ne!(frames[0].num_points(), frames[1].num_points());
     let fresh: Vec<Vec<f32>> = frames
         .iter()
@@ -325,8 +338,12 @@ fn fp16_features_buffer_kept_between_frames_changes_no_result() {
     let points = nuscenes_points_in_ego();
     let (map, _) = engine.infer_points(&points).unwrap();
     assert_eq!(map, LocalMap::from_logits(grid, map_classes(), &fresh[0]).unwrap());
-    let f16_pillars =
-        Pillarizer::new(grid).unwrap().with_feature_precision(Precision::Fp16).run(&points).unwrap().clone();
+    let f16_pillars = Pillarizer::new(grid)
+        .unwrap()
+        .with_feature_precision(Precision::Fp16)
+        .run(&for_model(&engine, &points))
+        .unwrap()
+        .clone();
     assert!(f16_pillars.features.is_empty() && !f16_pillars.features_f16.is_empty());
     assert!(engine.run_logits(&f16_pillars).unwrap() == fresh[0]);
     // An FP32 model refuses f16 features, naming them.

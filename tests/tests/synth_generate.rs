@@ -4,6 +4,8 @@
 //! - the tables link up (prev/next per sensor, keyframes, sweeps),
 //! - the project's own loader reads it: 3-sweep frames, cameras, boxes, and HDMapNet map
 //!   ground truth with dividers and boundaries around the ego,
+//! - the LiDAR is randomised per scene (a 10 Hz model writes every second sweep, its mounting
+//!   height goes into `calibrated_sensor`), and `off` gives nuScenes' HDL-32E at 20 Hz,
 //! - bad options are refused with a clear error.
 
 use std::collections::BTreeMap;
@@ -14,6 +16,8 @@ use lidar2map::ErrorCode;
 use lidar2map_export::data::nuscenes::NuScenesDataset;
 use lidar2map_export::data::rasterize::MapClass;
 use lidar2map_export::data::sample::{SampleOptions, TrainingSample};
+use lidar2map_export::data::synth::lidar::SensorModel;
+use lidar2map_export::data::synth::material::PaintMix;
 use lidar2map_export::data::synth::{generate, GenerateConfig};
 
 fn tiny(out: &Path, seed: u64, cameras: usize) -> GenerateConfig {
@@ -61,7 +65,9 @@ fn the_nuscenes_devkit_loads_a_generated_dataset() {
         String::from_utf8_lossy(&probe.stderr)
     );
     let dir = tempfile::tempdir().unwrap();
-    let report = generate(&tiny(dir.path(), 3, 1)).unwrap();
+    // check_devkit.py expects nuScenes' own LIDAR_TOP (1.84 m, 20 Hz): randomisation off here,
+    // the randomised sensors are loaded by the devkit in the next test.
+    let report = generate(&GenerateConfig { sensor_randomisation: false, ..tiny(dir.path(), 3, 1) }).unwrap();
     assert_eq!(report.keyframes, 4);
     assert_eq!(report.images, 4);
     let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("python/check_devkit.py");
@@ -69,6 +75,64 @@ fn the_nuscenes_devkit_loads_a_generated_dataset() {
     let stdout = String::from_utf8_lossy(&out.stdout);
     assert!(out.status.success(), "devkit check failed:\n{stdout}\n{}", String::from_utf8_lossy(&out.stderr));
     assert!(stdout.contains("\"check_devkit\": \"ok\""), "{stdout}");
+}
+
+/// The devkit over randomised LiDARs: every scene's keyframe loads (`LidarPointCloud` and a
+/// 3-sweep `from_file_multisweep`), its ground lies at minus the calibrated mounting height, the
+/// 3-sweep time lag is two sweep periods (0.1 s at 20 Hz, 0.2 s at 10 Hz) and the rings are
+/// those of a 32-, 64- or 128-beam sensor.
+const DEVKIT_RANDOMISED: &str = r#"
+import json, sys
+import numpy as np
+from nuscenes.nuscenes import NuScenes
+from nuscenes.utils.data_classes import LidarPointCloud
+nusc = NuScenes(version=sys.argv[2], dataroot=sys.argv[1], verbose=False)
+out = []
+for scene in nusc.scene:
+    sample = nusc.get("sample", scene["first_sample_token"])
+    sample = nusc.get("sample", sample["next"]) if sample["next"] else sample
+    tok = sample["data"]["LIDAR_TOP"]
+    sd = nusc.get("sample_data", tok)
+    h = nusc.get("calibrated_sensor", sd["calibrated_sensor_token"])["translation"][2]
+    path = nusc.get_sample_data_path(tok)
+    pc = LidarPointCloud.from_file(path)
+    p = pc.points
+    r = np.hypot(p[0], p[1])
+    ground = float(np.median(p[2][(r > 3.0) & (r < 10.0) & (p[2] < -1.2)]))
+    rings = int(np.fromfile(path, dtype=np.float32).reshape(-1, 5)[:, 4].max()) + 1
+    multi, times = LidarPointCloud.from_file_multisweep(nusc, sample, "LIDAR_TOP", "LIDAR_TOP", nsweeps=3)
+    lag = float(times.max())
+    ok = abs(ground + h) < 0.05 and rings in (32, 64, 128) and multi.points.shape[1] > 2 * p.shape[1]
+    hz = 20 if "20 Hz" in scene["description"] else 10
+    ok = ok and abs(lag - 2.0 / hz) < 0.011
+    out.append({"scene": scene["name"], "height": h, "ground": ground, "rings": rings, "lag": lag, "ok": bool(ok)})
+print(json.dumps(out))
+sys.exit(0 if all(o["ok"] for o in out) else 1)
+"#;
+
+#[test]
+fn the_nuscenes_devkit_loads_randomised_lidars() {
+    let py = python();
+    assert!(
+        py.exists(),
+        "no Python at {}: run scripts/provision-ort.sh or set LIDAR2MAP_PYTHON",
+        py.display()
+    );
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = GenerateConfig { scenes: 4, traffic: 3, pedestrians: 3, ..tiny(dir.path(), 8, 0) };
+    let report = generate(&cfg).unwrap();
+    let rings: std::collections::BTreeSet<&str> =
+        report.scene_sensors.iter().map(|s| s.split_whitespace().nth(1).unwrap()).collect();
+    assert!(rings.len() >= 2, "one kind of LiDAR in every scene: {:?}", report.scene_sensors);
+    let out =
+        Command::new(&py).args(["-c", DEVKIT_RANDOMISED]).arg(dir.path()).arg("v1.0-synth").output().unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "devkit over randomised LiDARs failed:\n{stdout}\n{}\n{:?}",
+        String::from_utf8_lossy(&out.stderr),
+        report.scene_sensors
+    );
 }
 
 fn files(root: &Path) -> BTreeMap<PathBuf, Vec<u8>> {
@@ -109,7 +173,8 @@ fn the_same_seed_writes_the_same_bytes() {
 #[test]
 fn tables_link_up_per_sensor() {
     let dir = tempfile::tempdir().unwrap();
-    generate(&tiny(dir.path(), 5, 2)).unwrap();
+    // nuScenes' HDL-32E at 20 Hz (randomisation off): 10 sweeps per keyframe interval.
+    generate(&GenerateConfig { sensor_randomisation: false, ..tiny(dir.path(), 5, 2) }).unwrap();
     let table = |name: &str| -> Vec<serde_json::Value> {
         serde_json::from_slice(&std::fs::read(dir.path().join(format!("v1.0-synth/{name}.json"))).unwrap())
             .unwrap()
@@ -155,6 +220,55 @@ fn tables_link_up_per_sensor() {
     assert_eq!(splits["train"], serde_json::json!(["scene-0001"]));
 }
 
+/// The LIDAR_TOP calibration's translation and the sorted LiDAR timestamps of a dataset.
+fn lidar_timing(root: &Path) -> ([f64; 3], Vec<i64>, usize) {
+    let table = |name: &str| -> Vec<serde_json::Value> {
+        serde_json::from_slice(&std::fs::read(root.join(format!("v1.0-synth/{name}.json"))).unwrap()).unwrap()
+    };
+    let calib = table("calibrated_sensor");
+    let lidar: Vec<&serde_json::Value> =
+        calib.iter().filter(|c| c["camera_intrinsic"].as_array().unwrap().is_empty()).collect();
+    assert_eq!(lidar.len(), 1, "one LiDAR calibration per scene");
+    let t = lidar[0]["translation"].as_array().unwrap();
+    let translation = [0, 1, 2].map(|i| t[i].as_f64().unwrap());
+    let sd = table("sample_data");
+    let mut ts: Vec<i64> = sd
+        .iter()
+        .filter(|r| r["calibrated_sensor_token"] == lidar[0]["token"])
+        .map(|r| r["timestamp"].as_i64().unwrap())
+        .collect();
+    ts.sort();
+    let keyframes = sd.iter().filter(|r| r["fileformat"] == "pcd" && r["is_key_frame"] == true).count();
+    (translation, ts, keyframes)
+}
+
+#[test]
+fn the_lidar_is_randomised_per_scene_and_off_is_the_nuscenes_hdl32e() {
+    let (a, b) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+    // Argoverse 2's pair of VLP-32C turns at 10 Hz: every second sweep slot, 64 rings.
+    generate(&GenerateConfig { sensors: vec![SensorModel::Av2], ..tiny(a.path(), 5, 0) }).unwrap();
+    let (t, ts, keyframes) = lidar_timing(a.path());
+    assert_eq!(keyframes, 4);
+    assert_eq!(ts.len(), 20, "2 s at 10 Hz");
+    assert!(ts.windows(2).all(|w| w[1] - w[0] == 100_000), "{ts:?}");
+    assert!((1.6..=2.1).contains(&t[2]) && t[2] != 1.84, "mounting height {}", t[2]);
+    let max_ring = |root: &Path| {
+        let dir = root.join("samples/LIDAR_TOP");
+        let f = std::fs::read_dir(&dir).unwrap().next().unwrap().unwrap().path();
+        let bytes = std::fs::read(&f).unwrap();
+        let ring = |c: &[u8]| f32::from_le_bytes([c[16], c[17], c[18], c[19]]);
+        bytes.chunks_exact(20).map(ring).fold(0.0f32, f32::max) as usize
+    };
+    assert_eq!(max_ring(a.path()) + 1, 64);
+    // Off: nuScenes' LIDAR_TOP, 1.84 m up, 20 Hz, 32 rings.
+    generate(&GenerateConfig { sensor_randomisation: false, ..tiny(b.path(), 5, 0) }).unwrap();
+    let (t, ts, _) = lidar_timing(b.path());
+    assert_eq!(t, [0.943, 0.0, 1.84]);
+    assert_eq!(ts.len(), 40);
+    assert!(ts.windows(2).all(|w| w[1] - w[0] == 50_000));
+    assert_eq!(max_ring(b.path()) + 1, 32);
+}
+
 #[test]
 fn the_loader_reads_frames_and_map_ground_truth() {
     let dir = tempfile::tempdir().unwrap();
@@ -185,6 +299,14 @@ fn bad_options_are_refused_by_name() {
         (GenerateConfig { scenes: 0, ..tiny(dir.path(), 0, 1) }, "scenes"),
         (GenerateConfig { version: "../x".into(), ..tiny(dir.path(), 0, 1) }, "version"),
         (GenerateConfig { image_size: (8, 4), ..tiny(dir.path(), 0, 1) }, "image size"),
+        (GenerateConfig { sensors: Vec::new(), ..tiny(dir.path(), 0, 1) }, "sensors"),
+        (
+            GenerateConfig {
+                paint_mix: PaintMix { new: 0.0, ..PaintMix::ALL_NEW },
+                ..tiny(dir.path(), 0, 1)
+            },
+            "paint states",
+        ),
     ] {
         let err = generate(&cfg).unwrap_err();
         assert_eq!(err.code(), ErrorCode::InvalidArgument);

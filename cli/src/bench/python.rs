@@ -155,11 +155,16 @@ fn write_inputs(sdk: &SdkRun, dir: &Path) -> Result<Inputs> {
         features: dir.join("features.npy"),
         cells: dir.join("cells.npy"),
     };
+    // The cloud as the engine pillarizes it: intensity times the model's feature scale.
+    let cloud = lidar2map::points::intensity::scaled_for_model(
+        std::borrow::Cow::Borrowed(&sdk.cloud),
+        sdk.meta.intensity.feature_scale,
+    );
     let flat: Vec<f32> =
-        sdk.cloud.iter().flat_map(|p| [p.x_m, p.y_m, p.z_m, p.intensity, p.time_lag_s]).collect();
-    NpyArray { shape: vec![sdk.cloud.len(), 5], data: NpyData::F32(flat) }.write(&files.cloud)?;
+        cloud.iter().flat_map(|p| [p.x_m, p.y_m, p.z_m, p.intensity, p.time_lag_s]).collect();
+    NpyArray { shape: vec![cloud.len(), 5], data: NpyData::F32(flat) }.write(&files.cloud)?;
     // f32 features whatever the model's precision: the script's are compared before any cast.
-    let pillars = lidar2map::pillars::pillarize(&sdk.cloud, &sdk.meta.grid)?;
+    let pillars = lidar2map::pillars::pillarize(&cloud, &sdk.meta.grid)?;
     let n = pillars.num_points();
     NpyArray { shape: vec![n, lidar2map::pillars::NUM_POINT_FEATURES], data: NpyData::F32(pillars.features) }
         .write(&files.features)?;

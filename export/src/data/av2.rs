@@ -4,7 +4,8 @@
 //!
 //! Layout: `sensors/lidar/<timestamp_ns>.feather` (points in the ego frame),
 //! `city_SE3_egovehicle.feather` (`world_from_ego`; world = the city frame),
-//! `calibration/egovehicle_SE3_sensor.feather`, `calibration/intrinsics.feather`,
+//! `calibration/egovehicle_SE3_sensor.feather`, `calibration/intrinsics.feather` (optional:
+//! without them the log has no cameras, which LiDAR-only use does not need),
 //! `annotations.feather` (cuboids in the ego frame of their timestamp),
 //! `map/log_map_archive_*.json` (lane segments, pedestrian crossings, drivable areas) and,
 //! when present, `sensors/cameras/<name>/<timestamp_ns>.jpg`.
@@ -224,6 +225,15 @@ pub struct Av2Log {
 /// Largest gap allowed between a sweep's timestamp and the nearest pose, ns.
 const POSE_TOLERANCE_NS: i64 = 50_000_000;
 
+/// [`Error::Io`] (not found) naming `path` with `what` when it does not exist.
+fn require(path: &Path, what: &str) -> Result<()> {
+    if path.exists() {
+        Ok(())
+    } else {
+        Err(Error::io(path, std::io::Error::new(std::io::ErrorKind::NotFound, what.to_string())))
+    }
+}
+
 fn timestamp_from_stem(path: &Path) -> Option<i64> {
     path.file_stem()?.to_str()?.parse().ok()
 }
@@ -243,24 +253,41 @@ fn sorted_files(dir: &Path, ext: &str) -> Result<Vec<(i64, PathBuf)>> {
 }
 
 impl Av2Log {
-    /// Opens a log folder: poses, calibration, sweep list, cuboids and the map's location.
+    /// Opens a log folder: poses, sweep list, calibration (when `calibration/` is there; the
+    /// log has no cameras without it), cuboids and the map's location.
+    ///
+    /// # Errors
+    /// [`Error::Io`] naming the file when the poses (`city_SE3_egovehicle.feather`), the LiDAR
+    /// folder (`sensors/lidar/`) or the map folder is absent; [`Error::Format`] when
+    /// `sensors/lidar/` holds no sweep, `map/` no `log_map_archive_*.json`, or a file is not
+    /// what it should be.
     pub fn open(dir: &Path) -> Result<Self> {
-        let pose_file = Feather::read(&dir.join("city_SE3_egovehicle.feather"))?;
+        let pose_path = dir.join("city_SE3_egovehicle.feather");
+        require(&pose_path, "the log's ego poses (city_SE3_egovehicle.feather) are missing")?;
+        let pose_file = Feather::read(&pose_path)?;
         let stamps = pose_file.i64s("timestamp_ns")?;
         let poses: BTreeMap<i64, Pose> = stamps.into_iter().zip(pose_file.poses()?).collect();
 
         let lidar_dir = dir.join("sensors").join("lidar");
+        require(
+            &lidar_dir,
+            "the log's LiDAR folder sensors/lidar/ (<timestamp_ns>.feather sweeps) is missing",
+        )?;
         let lidar_sweeps = sorted_files(&lidar_dir, "feather")?;
         if lidar_sweeps.is_empty() {
             return Err(Error::format(&lidar_dir, "no <timestamp_ns>.feather LiDAR sweeps"));
         }
 
-        let ext_file = Feather::read(&dir.join("calibration").join("egovehicle_SE3_sensor.feather"))?;
-        let extrinsics: BTreeMap<String, Pose> =
-            ext_file.strings("sensor_name")?.into_iter().zip(ext_file.poses()?).collect();
+        let ext_path = dir.join("calibration").join("egovehicle_SE3_sensor.feather");
+        let extrinsics: BTreeMap<String, Pose> = if ext_path.is_file() {
+            let ext_file = Feather::read(&ext_path)?;
+            ext_file.strings("sensor_name")?.into_iter().zip(ext_file.poses()?).collect()
+        } else {
+            BTreeMap::new()
+        };
         let intr_path = dir.join("calibration").join("intrinsics.feather");
         let mut cameras = Vec::new();
-        if intr_path.is_file() {
+        if intr_path.is_file() && ext_path.is_file() {
             let f = Feather::read(&intr_path)?;
             let names = f.strings("sensor_name")?;
             let [fx, fy, cx, cy, w, h] =
@@ -284,6 +311,7 @@ impl Av2Log {
         }
 
         let map_dir = dir.join("map");
+        require(&map_dir, "the log's vector map folder map/ (log_map_archive_*.json) is missing")?;
         let map_path = std::fs::read_dir(&map_dir)
             .map_err(|e| Error::io(&map_dir, e))?
             .filter_map(|e| e.ok().map(|e| e.path()))

@@ -9,6 +9,7 @@ pub mod nuscenes;
 pub mod preview;
 pub mod rasterize;
 pub mod sample;
+pub mod source;
 pub mod split;
 pub mod synth;
 pub mod vehicle_gt;

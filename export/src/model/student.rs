@@ -87,6 +87,11 @@ pub struct StudentConfig {
     pub fpd_layers: usize,
     /// Channel widths.
     pub widths: StudentWidths,
+    /// The intensity feature is the points' reflectivity (0..1) times this
+    /// ([`lidar2map::model_meta::IntensitySpec`], written into the exported metadata). 255
+    /// puts it on the scale of the coordinates; at 1 the demo's 300 steps learn little.
+    #[config(default = 255.0)]
+    pub intensity_feature_scale: f32,
 }
 
 impl StudentConfig {

@@ -733,7 +733,8 @@ mod tests {
                     x_m,
                     y_m,
                     z_m,
-                    intensity: rng.uniform(0.0, 1.0),
+                    // Pillarized here directly: on the feature's scale (reflectivity x 255).
+                    intensity: rng.uniform(0.0, 255.0),
                     time_lag_s: 0.05 * rng.below(3) as f32,
                 }
             })

@@ -1,19 +1,23 @@
 //! Prepared training samples: everything about a keyframe that does not change between epochs
 //! (accumulated and pillarized points, ground-truth labels, resized camera images, the camera
-//! frustum's BEV cells), computed once from a nuScenes-layout dataset and cached on disk.
+//! frustum's BEV cells), computed once from a dataset (nuScenes layout or Argoverse 2, see
+//! [`Dataset`]) and cached on disk.
 
+use std::collections::HashMap;
 use std::io::Read;
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
 
 use indicatif::{ProgressBar, ProgressStyle};
 use lidar2map::pillars::pillarize;
+use lidar2map::points::intensity::scaled_for_model;
 use lidar2map::sweeps::{accumulate_sweeps, Sweep};
 use lidar2map::{Error, Result};
 use rayon::prelude::*;
 
-use crate::data::nuscenes::NuScenesDataset;
 use crate::data::rasterize::{MapGeometry, RasterOptions};
 use crate::data::sample::{FrameRecord, LidarSweep, SampleOptions, TrainingSample};
+use crate::data::source::Dataset;
 use crate::data::split::split_scenes;
 use crate::model::init::fnv1a;
 use crate::teacher::{CameraGeometry, SplatIndex};
@@ -240,6 +244,8 @@ pub fn cache_key(config: &TrainConfig, version: &str) -> String {
         "cameras": config.camera_channels(),
         "frustum": config.teacher.camera.frustum,
         "raster": format!("{:?}", RasterOptions::for_resolution(config.student.grid.resolution_m)),
+        "intensity": lidar2map::points::intensity::INTENSITY_CONVENTION,
+        "intensity_feature_scale": config.student.intensity_feature_scale,
     });
     format!("{:016x}", fnv1a(parts.to_string().as_bytes()))
 }
@@ -264,7 +270,11 @@ pub fn prepare_frame(
     let sample = TrainingSample::load(frame, map, &opts)?;
     let sweeps: Vec<Sweep<'_>> = sample.sweeps.iter().map(LidarSweep::as_sweep).collect();
     let accumulated = accumulate_sweeps(&sweeps, &config.sweeps)?;
-    let pillars = pillarize(&accumulated.points_in_ego, &grid)?;
+    let points = scaled_for_model(
+        std::borrow::Cow::Borrowed(&accumulated.points_in_ego),
+        config.student.intensity_feature_scale,
+    );
+    let pillars = pillarize(&points, &grid)?;
     let labels = match (sample.map, sample.vehicles) {
         (Some(map), _) => map.labels,
         (None, Some(v)) => v,
@@ -334,27 +344,32 @@ fn bar(len: u64, what: &str) -> ProgressBar {
     )
 }
 
-/// Prepares (or reads from `cache_dir/<cache_key>/`) every keyframe of `<dataroot>/<version>`,
-/// split into training and validation scenes by [`split_scenes`]. Shows a progress bar.
-pub fn prepare_dataset(
-    dataroot: &Path,
-    version: &str,
-    config: &TrainConfig,
-    cache_dir: &Path,
-) -> Result<PreparedSet> {
+/// Prepares (or reads from `cache_dir/<cache_key>/`) every keyframe (nuScenes) or sweep
+/// (Argoverse 2) of `dataset`, split into training and validation scenes (AV2: logs) by
+/// [`split_scenes`]. Frames hold the configuration's sweep count. Shows a progress bar.
+///
+/// # Errors
+/// Besides the dataset's and the cache's own: [`Error::InvalidArgument`] when no training
+/// scene is left after the split, or when the teacher needs cameras the dataset lacks
+/// ([`Dataset::check_cameras`], before anything is prepared).
+pub fn prepare_dataset(dataset: &mut Dataset, config: &TrainConfig, cache_dir: &Path) -> Result<PreparedSet> {
     config.validate()?;
     let layout = SampleLayout::of(config)?;
-    let dataset = NuScenesDataset::open(dataroot, version)?;
+    dataset.set_sweeps_per_frame(config.sweeps.sweeps as usize);
+    let dataset = &*dataset;
+    dataset.check_cameras(&config.camera_channels())?;
+    let root = dataset.root();
     let scenes = dataset.scene_names();
-    let split = split_scenes(dataroot, &scenes, config.val_fraction)?;
+    let split = split_scenes(root, &scenes, config.val_fraction)?;
     if split.train.is_empty() {
         return Err(Error::InvalidArgument(format!(
-            "dataset {}: no training scene after the split ({} scenes)",
-            dataroot.display(),
+            "dataset {} ({}): no training scene after the split ({} scenes)",
+            root.display(),
+            dataset.describe(),
             scenes.len()
         )));
     }
-    let dir = cache_dir.join(cache_key(config, version));
+    let dir = cache_dir.join(cache_key(config, &dataset.cache_name()));
     std::fs::create_dir_all(&dir).map_err(|e| Error::io(&dir, e))?;
     let mut jobs: Vec<(bool, FrameRecord)> = Vec::new();
     for (is_val, names) in [(false, &split.train), (true, &split.val)] {
@@ -364,12 +379,21 @@ pub fn prepare_dataset(
             }
         }
     }
-    let mut maps: std::collections::HashMap<String, MapGeometry> = std::collections::HashMap::new();
+    // Maps by scene (each AV2 log has its own), each map read once (nuScenes: per location).
+    let mut maps: HashMap<String, Arc<MapGeometry>> = HashMap::new();
     if config.student.classes.len() != 2 {
-        for (_, frame) in &jobs {
-            if !maps.contains_key(&frame.location) {
-                maps.insert(frame.location.clone(), dataset.map_geometry(&frame.location)?);
-            }
+        let mut by_key: HashMap<String, Arc<MapGeometry>> = HashMap::new();
+        for scene in split.train.iter().chain(&split.val) {
+            let key = dataset.map_key(scene)?;
+            let map = match by_key.get(&key) {
+                Some(m) => m.clone(),
+                None => {
+                    let m = Arc::new(dataset.scene_map(scene)?);
+                    by_key.insert(key, m.clone());
+                    m
+                }
+            };
+            maps.insert(scene.clone(), map);
         }
     }
     let progress = bar(jobs.len() as u64, "preparing frames");
@@ -380,7 +404,7 @@ pub fn prepare_dataset(
             let sample = match read_sample(&path) {
                 Ok(s) if s.token == frame.token && layout.check(&s).is_ok() => s,
                 _ => {
-                    let s = prepare_frame(frame, maps.get(&frame.location), config, &layout)?;
+                    let s = prepare_frame(frame, maps.get(&frame.scene).map(|m| &**m), config, &layout)?;
                     write_sample(&path, &s)?;
                     s
                 }
@@ -410,9 +434,11 @@ pub const DATASET_RECORD_FILE: &str = "dataset.json";
 /// read by `lidar2map export --int8` to calibrate on the run's own training frames.
 #[derive(Clone, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 pub struct DatasetRecord {
-    /// The dataset root (nuScenes layout).
+    /// The dataset root (nuScenes layout or Argoverse 2, see [`Dataset::open`]).
     pub data: PathBuf,
-    /// The table folder, e.g. `v1.0-mini`.
+    /// The nuScenes table folder, e.g. `v1.0-mini`; empty for Argoverse 2 (and absent from
+    /// the JSON of such a record).
+    #[serde(default, skip_serializing_if = "String::is_empty")]
     pub version: String,
     /// The prepared-sample cache.
     pub cache: PathBuf,
@@ -430,6 +456,20 @@ impl DatasetRecord {
         std::fs::rename(&tmp, &path).map_err(|e| Error::io(&path, e))
     }
 
+    /// The record of `dataset` (opened from its root) with the cache `cache`.
+    pub fn of(dataset: &Dataset, cache: &Path) -> DatasetRecord {
+        DatasetRecord {
+            data: dataset.root().to_path_buf(),
+            version: dataset.version().unwrap_or_default().to_string(),
+            cache: cache.to_path_buf(),
+        }
+    }
+
+    /// Opens the dataset the record names.
+    pub fn open(&self) -> Result<Dataset> {
+        Dataset::open(&self.data, (!self.version.is_empty()).then_some(self.version.as_str()))
+    }
+
     /// Reads the record of `run_dir`.
     ///
     /// # Errors
@@ -439,7 +479,7 @@ impl DatasetRecord {
         let path = run_dir.join(DATASET_RECORD_FILE);
         let text = std::fs::read_to_string(&path).map_err(|e| Error::io(&path, e))?;
         serde_json::from_str(&text)
-            .map_err(|e| Error::format(&path, format!("expected {{data, version, cache}}: {e}")))
+            .map_err(|e| Error::format(&path, format!("expected {{data, version (nuScenes), cache}}: {e}")))
     }
 }
 
@@ -470,5 +510,19 @@ mod tests {
         std::fs::write(&path, &bytes[..bytes.len() - 3]).unwrap();
         let e = read_sample(&path).unwrap_err().to_string();
         assert!(e.contains("s.bin") && e.contains("truncated"), "{e}");
+    }
+
+    #[test]
+    fn dataset_record_reads_old_records_and_omits_an_empty_version() {
+        let dir = tempfile::tempdir().unwrap();
+        let old = r#"{"data": "/d", "version": "v1.0-mini", "cache": "/c"}"#;
+        std::fs::write(dir.path().join(DATASET_RECORD_FILE), old).unwrap();
+        let r = DatasetRecord::read(dir.path()).unwrap();
+        assert_eq!(r, DatasetRecord { data: "/d".into(), version: "v1.0-mini".into(), cache: "/c".into() });
+        let av2 = DatasetRecord { data: "/logs".into(), version: String::new(), cache: "/c".into() };
+        av2.write(dir.path()).unwrap();
+        let text = std::fs::read_to_string(dir.path().join(DATASET_RECORD_FILE)).unwrap();
+        assert!(!text.contains("version"), "{text}");
+        assert_eq!(DatasetRecord::read(dir.path()).unwrap(), av2);
     }
 }

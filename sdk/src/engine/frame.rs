@@ -11,6 +11,7 @@ use crate::grid::GridSpec;
 use crate::local_map::LocalMap;
 use crate::model_meta::Precision;
 use crate::pillars::{PillarStats, Pillarizer, Pillars};
+use crate::points::intensity::scaled_for_model;
 use crate::points::Point;
 
 /// Time spent in each stage of [`Engine::infer_points`], and what happened to the points.
@@ -105,24 +106,11 @@ pub fn trim_points(points_in_ego: &[Point], max_points: usize) -> Cow<'_, [Point
     Cow::Owned(v)
 }
 
-/// The points with their intensity multiplied by `scale` (a model of an older metadata schema
-/// trained on 0..255: [`crate::model_meta::IntensityConvention`]); borrowed when `scale` is 1.
-fn scale_intensity(points: Cow<'_, [Point]>, scale: f32) -> Cow<'_, [Point]> {
-    if scale == 1.0 {
-        return points;
-    }
-    let mut owned = points.into_owned();
-    for p in &mut owned {
-        p.intensity *= scale;
-    }
-    Cow::Owned(owned)
-}
-
 impl Engine {
     /// Runs the model on pillars (made on this model's grid) and returns the raw logits. The
     /// features may be f32 or, for an FP16 model, f16 ([`Pillars::features_f16`]). The
-    /// pillars' intensity must already be on the model's scale (x
-    /// [`crate::model_meta::IntensityConvention::feature_scale`]; 1 for current models).
+    /// pillars' intensity must already be on the model's scale
+    /// ([`crate::points::intensity::scaled_for_model`]).
     ///
     /// # Shapes
     /// - returns `[classes, rows, cols]`.
@@ -145,8 +133,8 @@ impl Engine {
     }
 
     /// The whole frame: trims to the model's `sweeps.max_points` (current sweep first, i.e.
-    /// keeping the smallest time lags), scales the intensity (0..1, as the readers give it) to
-    /// the model's [`crate::model_meta::IntensityConvention`], pillarizes on the model's grid,
+    /// keeping the smallest time lags), scales the intensity (0..1, as the readers give it) by
+    /// the model's [`crate::model_meta::IntensitySpec`], pillarizes on the model's grid,
     /// runs, and returns the local map with the time of each stage.
     ///
     /// # Errors
@@ -155,7 +143,7 @@ impl Engine {
         let t0 = Instant::now();
         let max_points = self.meta.sweeps.max_points as usize;
         let kept =
-            scale_intensity(trim_points(points_in_ego, max_points), self.meta.intensity.feature_scale());
+            scaled_for_model(trim_points(points_in_ego, max_points), self.meta.intensity.feature_scale);
         let (run, stats, num_pillars, t1) =
             self.pillarizers.with_pillars(&kept, &self.meta.grid, self.meta.precision, |pillars| {
                 let t1 = Instant::now();

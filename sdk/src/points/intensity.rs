@@ -23,6 +23,8 @@
 //! follow the convention too; the C ABI's point buffer names its full scale
 //! (`intensity_full_scale`).
 
+use std::borrow::Cow;
+
 use super::Point;
 
 /// The convention's name, as written into a model's `lidar2map.intensity` metadata.
@@ -46,6 +48,20 @@ pub fn full_scale_by_range(points: &[Point]) -> f32 {
     } else {
         max
     }
+}
+
+/// The points with their intensity multiplied by a model's `feature_scale`
+/// ([`crate::model_meta::IntensitySpec`]): what training pillarizes and what the engine
+/// pillarizes, so both give a model the same features. Borrowed when the scale is 1.
+pub fn scaled_for_model(points: Cow<'_, [Point]>, feature_scale: f32) -> Cow<'_, [Point]> {
+    if feature_scale == 1.0 {
+        return points;
+    }
+    let mut owned = points.into_owned();
+    for p in &mut owned {
+        p.intensity *= feature_scale;
+    }
+    Cow::Owned(owned)
 }
 
 /// Divides every point's intensity by `full_scale` (nothing to do for 1).
@@ -75,6 +91,14 @@ mod tests {
         assert_eq!(full_scale_by_range(&cloud(&[256.0])), 65_535.0);
         assert_eq!(full_scale_by_range(&cloud(&[70_000.0])), 70_000.0);
         assert_eq!(full_scale_by_range(&[]), 1.0);
+    }
+
+    #[test]
+    fn scaling_for_a_model_multiplies_and_borrows_at_1() {
+        let points = cloud(&[0.5, 1.0]);
+        assert!(matches!(scaled_for_model(Cow::Borrowed(&points), 1.0), Cow::Borrowed(_)));
+        let scaled = scaled_for_model(Cow::Borrowed(&points), 255.0);
+        assert_eq!(scaled.iter().map(|p| p.intensity).collect::<Vec<_>>(), [127.5, 255.0]);
     }
 
     #[test]

@@ -260,8 +260,18 @@ impl NuScenesDataset {
                 break;
             }
             let (_, _, ego_from_sensor) = self.calibration_of(d)?;
+            let path = self.dataroot.join(&d.filename);
+            if !path.is_file() {
+                let what = format!(
+                    "LiDAR file missing: {} names it for sample_data {} (filename {:?})",
+                    t.sample_data.path.display(),
+                    d.token,
+                    d.filename
+                );
+                return Err(Error::io(&path, std::io::Error::new(std::io::ErrorKind::NotFound, what)));
+            }
             sweeps.push(SweepRecord {
-                path: self.dataroot.join(&d.filename),
+                path,
                 format: SweepFormat::NuScenesBin,
                 ego_from_sensor,
                 world_from_ego: self.ego_pose_of(d)?,

@@ -2,6 +2,8 @@
 
 use std::path::PathBuf;
 
+use super::lidar::SensorModel;
+use super::material::PaintMix;
 use super::road_graph::DriveSide;
 use lidar2map::{Error, Result};
 
@@ -45,6 +47,18 @@ pub struct GenerateConfig {
     pub progress: bool,
     /// Also write a picture of one keyframe (LiDAR from above + first camera) here.
     pub preview: Option<PathBuf>,
+    /// Domain randomisation of the LiDAR (default on): each scene draws, from its own seeded
+    /// stream, a model from [`GenerateConfig::sensors`], its rotation rate, a mounting height of
+    /// 1.6..2.1 m (written to LIDAR_TOP's `calibrated_sensor`), noise and an intensity response
+    /// (see [`super::lidar`]). Off: every scene has nuScenes' HDL-32E at 1.84 m and 20 Hz with
+    /// the nominal response, and `sensors` is not used.
+    pub sensor_randomisation: bool,
+    /// The LiDAR models scenes draw from when randomising (default: all five, equally likely).
+    pub sensors: Vec<SensorModel>,
+    /// The weights of the paint states (new / worn / faded / wet) each marking draws from
+    /// (default 0.35 / 0.30 / 0.25 / 0.10; [`PaintMix::ALL_NEW`]: every marking bright, as before
+    /// paint states). See [`super::material`].
+    pub paint_mix: PaintMix,
 }
 
 impl Default for GenerateConfig {
@@ -64,6 +78,9 @@ impl Default for GenerateConfig {
             jpeg_quality: 90,
             progress: true,
             preview: None,
+            sensor_randomisation: true,
+            sensors: SensorModel::ALL.to_vec(),
+            paint_mix: PaintMix::default(),
         }
     }
 }
@@ -100,6 +117,15 @@ impl GenerateConfig {
         if !(1..=100).contains(&self.jpeg_quality) {
             return Err(bad(format!("JPEG quality: expected 1..=100, found {}", self.jpeg_quality)));
         }
+        if self.sensor_randomisation && self.sensors.is_empty() {
+            return Err(bad("sensors: expected at least one LiDAR model when randomising".into()));
+        }
+        if !self.paint_mix.is_valid() {
+            return Err(bad(format!(
+                "paint states: expected non-negative weights, not all zero, found {:?}",
+                self.paint_mix
+            )));
+        }
         let v = &self.version;
         if v.is_empty()
             || !v.chars().all(|c| c.is_ascii_alphanumeric() || matches!(c, '.' | '-' | '_'))
@@ -126,6 +152,10 @@ pub struct GenerateReport {
     pub annotations: usize,
     /// LiDAR rays cast.
     pub lidar_rays: u64,
+    /// LiDAR points written.
+    pub lidar_points: u64,
+    /// The LiDAR of each scene ([`super::lidar::LidarSpec::describe`]).
+    pub scene_sensors: Vec<String>,
     /// Seconds spent casting LiDAR rays.
     pub lidar_s: f64,
     /// Camera rays cast.

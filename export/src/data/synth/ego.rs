@@ -33,8 +33,16 @@ pub fn ego_shape() -> ActorShape {
 /// `ego_from_lidar` of LIDAR_TOP: 0.94 m ahead of the rear axle, 1.84 m up, yawed -90 deg
 /// (sensor x = ego right, sensor y = ego forward), as in nuScenes' calibrated_sensor.
 pub fn ego_from_lidar() -> Pose {
+    ego_from_lidar_at(LIDAR_HEIGHT_M)
+}
+
+/// nuScenes' LIDAR_TOP mounting height above the ground, metres.
+pub const LIDAR_HEIGHT_M: f64 = 1.84;
+
+/// [`ego_from_lidar`] with the sensor `height_m` above the ground (the ego origin).
+pub fn ego_from_lidar_at(height_m: f64) -> Pose {
     Pose(Isometry3::from_parts(
-        Translation3::new(0.943, 0.0, 1.84),
+        Translation3::new(0.943, 0.0, height_m),
         UnitQuaternion::from_axis_angle(&Vector3::z_axis(), -std::f64::consts::FRAC_PI_2),
     ))
 }

@@ -2,7 +2,8 @@
 //! dataset in the nuScenes layout.
 //!
 //! Output: `<out>/<version>/*.json` (tables), `<out>/samples/<CHANNEL>/` (keyframe files),
-//! `<out>/sweeps/LIDAR_TOP/` (the 20 Hz sweeps between keyframes), `<out>/maps/expansion/
+//! `<out>/sweeps/LIDAR_TOP/` (the sweeps between keyframes, 20 or 10 Hz as the scene's LiDAR
+//! turns), `<out>/maps/expansion/
 //! <location>.json` (HD maps), `<out>/maps/<token>.png` (basic map rasters) and
 //! `<out>/splits.json` (train / val scene names: every fifth scene is validation).
 
@@ -69,7 +70,9 @@ fn build_town(cfg: &GenerateConfig, t: usize, tables: &mut Tables, rng: &mut Syn
     let layout = Layout::of(&town);
     let scenery = Scenery::generate(&town, &mut trng);
     let parked = park_vehicles(&town, &mut trng);
-    let statics = super::world::build_static_world(&layout, &scenery)?;
+    let mut prng = SynthRng::new(cfg.seed, Stream::Paint(t as u64));
+    let markings = super::world::draw_markings(&layout, &cfg.paint_mix, &mut prng);
+    let statics = super::world::build_static_world_with(&layout, &markings, &scenery)?;
     let mut mrng = SynthRng::new(cfg.seed, Stream::MapTokens(t as u64));
     let map = build_map(&town, &layout, &mut mrng);
     let maps = cfg.out_dir.join("maps");
@@ -280,7 +283,15 @@ fn scene(
         date_captured: "2026-05-01".into(),
         location: town.location.clone(),
     });
-    let lidar_mount = ego::ego_from_lidar();
+    // The scene's LiDAR, from its own stream (so the other draws do not depend on it).
+    let spec = if cfg.sensor_randomisation {
+        LidarSpec::randomised(&cfg.sensors, &mut SynthRng::new(cfg.seed, Stream::Sensor(index as u64)))
+    } else {
+        LidarSpec::nuscenes_top()
+    };
+    report.scene_sensors.push(spec.describe());
+    let slots = spec.slots_per_sweep();
+    let lidar_mount = spec.ego_from_lidar();
     let (t, r) = pose_fields(&lidar_mount);
     let lidar_calib = tok.token();
     tables.calibrated_sensor.push(CalibratedSensorRec {
@@ -312,6 +323,11 @@ fn scene(
     let mut last_cam: Vec<Option<usize>> = vec![None; cams.len()];
     let preview_keyframe = 4.min(timeline.keyframes - 1);
     for k in 0..timeline.sweeps() {
+        // A 10 Hz LiDAR fills every second slot; keyframes (every tenth) always have a sweep.
+        if (k as i64 - ego::PRE_ROLL_SWEEPS as i64).rem_euclid(slots as i64) != 0 {
+            bar.inc(1);
+            continue;
+        }
         let ts = start_us + (timeline.time_s(k) * 1e6).round() as i64;
         let ego_state = states[k][0];
         let world_from_ego = ego::world_from_ego(&ego_state);
@@ -333,9 +349,10 @@ fn scene(
         };
         let lidar_key = hash2(cfg.seed, ((index as u64) << 24) | k as u64);
         let t_lidar = Instant::now();
-        let sweep = simulate_sweep(&LidarSpec::nuscenes_top(), &view, &world_from_lidar, lidar_key);
+        let sweep = simulate_sweep(&spec, &view, &world_from_lidar, lidar_key);
         report.lidar_s += t_lidar.elapsed().as_secs_f64();
         report.lidar_rays += sweep.rays as u64;
+        report.lidar_points += sweep.points.len() as u64;
         let keyframe = timeline.keyframe_of(k);
         let folder = if keyframe.is_some() { "samples" } else { "sweeps" };
         let filename = format!("{folder}/LIDAR_TOP/{logfile}__LIDAR_TOP__{ts}.pcd.bin");
@@ -428,6 +445,12 @@ fn scene(
                         path,
                         &cfg.out_dir,
                         name,
+                        &format!(
+                            "{} {} HZ {:.2} M",
+                            spec.model.name(),
+                            spec.rotation_hz,
+                            spec.mount_height_m
+                        ),
                         town,
                         &sweep,
                         &lidar_mount,
@@ -449,12 +472,13 @@ fn scene(
         last_sample_token: sample_tokens[timeline.keyframes - 1].clone(),
         name: name.to_string(),
         description: format!(
-            "synthetic {} town ({} traffic), seed {}, {} moving vehicles, {} pedestrians",
+            "synthetic {} town ({} traffic), seed {}, {} moving vehicles, {} pedestrians, LiDAR {}",
             town.location,
             if town.drive == super::road_graph::DriveSide::Right { "right-hand" } else { "left-hand" },
             cfg.seed,
             drivers.len() - 1,
-            walkers.len()
+            walkers.len(),
+            spec.describe()
         ),
     });
     Ok(())
@@ -491,6 +515,7 @@ fn preview(
     path: &Path,
     out_dir: &Path,
     name: &str,
+    sensor: &str,
     town: &Town,
     sweep: &Sweep,
     ego_from_lidar: &Pose,
@@ -513,11 +538,12 @@ fn preview(
     let labels = rasterize_ego_patch(&map, &world_from_ego.to_bev(), &grid, &RasterOptions::default())?;
     let t = world_from_ego.translation_m();
     let title = format!(
-        "{name} KEYFRAME 5, {}, EGO AT ({:.0}, {:.0}), {} POINTS",
+        "{name} KEYFRAME 5, {}, EGO AT ({:.0}, {:.0}), {} POINTS, {}",
         town.location,
         t[0],
         t[1],
-        pts.len()
+        pts.len(),
+        sensor.to_uppercase()
     );
     let blank = vec![0u8; 704 * 256 * 3];
     let camera = match (cam, image) {

@@ -45,6 +45,10 @@ pub struct PaintPiece {
     pub colour: PaintColour,
     /// What it marks.
     pub kind: PaintKind,
+    /// The marking it belongs to (index below [`Layout::markings`]): one road divider line (both
+    /// lines of a double one), one lane divider with all its dashes, one edge line, one stop line
+    /// or one zebra crossing with all its stripes. A marking wears as a whole.
+    pub marking: usize,
 }
 
 /// A road edge's carriageway between its curbs.
@@ -118,6 +122,8 @@ pub struct Layout {
     pub crossings: Vec<EndPatch>,
     /// Stop lines, with the index of the crossing in front of them.
     pub stop_lines: Vec<(EndPatch, Option<usize>)>,
+    /// Number of markings ([`PaintPiece::marking`]).
+    pub markings: usize,
 }
 
 fn lerp(a: f64, b: f64, t: f64) -> f64 {
@@ -214,6 +220,7 @@ impl Layout {
                 DividerStyle::Double => vec![-(e.divider_gap_m * 0.5 - 0.06), e.divider_gap_m * 0.5 - 0.06],
             };
             let width = if e.divider == DividerStyle::Single { 0.15 } else { 0.1 };
+            let marking = out.new_marking();
             for o in offsets {
                 let (l, r) = along(cl, p0, p1, o, width);
                 out.paint.push(PaintPiece {
@@ -221,6 +228,7 @@ impl Layout {
                     right: r,
                     colour: divider_colour,
                     kind: PaintKind::RoadDivider,
+                    marking,
                 });
             }
             // Lane dividers between lanes of one direction: continuous map line, dashed paint.
@@ -233,6 +241,7 @@ impl Layout {
                         dir: Some(dir),
                         inner_lane: j,
                     });
+                    let marking = out.new_marking();
                     let mut s = p0;
                     while s < p1 {
                         let s_end = (s + DASH_M.0).min(p1);
@@ -243,6 +252,7 @@ impl Layout {
                                 right: r,
                                 colour: PaintColour::White,
                                 kind: PaintKind::LaneDivider,
+                                marking,
                             });
                         }
                         s += DASH_M.0 + DASH_M.1;
@@ -252,11 +262,13 @@ impl Layout {
             if e.edge_lines {
                 for lat in [hl - 0.35, -(hr - 0.35)] {
                     let (l, r) = along(cl, p0, p1, lat, 0.15);
+                    let marking = out.new_marking();
                     out.paint.push(PaintPiece {
                         left: l,
                         right: r,
                         colour: PaintColour::White,
                         kind: PaintKind::EdgeLine,
+                        marking,
                     });
                 }
             }
@@ -267,6 +279,7 @@ impl Layout {
                 let (s0, s1) = (e.s_from_end(at_start, c0), e.s_from_end(at_start, c1));
                 out.crossings.push(EndPatch { edge: ei, at_start, ring: across(cl, s0, s1, -hr, hl) });
                 crossing_index = Some(out.crossings.len() - 1);
+                let marking = out.new_marking();
                 let mut lat = -hr + 0.4;
                 while lat + 0.5 <= hl - 0.3 {
                     let (a, b) = (s0.min(s1), s0.max(s1));
@@ -276,6 +289,7 @@ impl Layout {
                         right: r,
                         colour: PaintColour::White,
                         kind: PaintKind::Zebra,
+                        marking,
                     });
                     lat += 1.0;
                 }
@@ -290,14 +304,22 @@ impl Layout {
             let (a, b) = (s0.min(s1), s0.max(s1));
             let mid = (inner + outer) * 0.5;
             let (l, r) = along(cl, a, b, mid, (outer - inner).abs());
+            let marking = out.new_marking();
             out.paint.push(PaintPiece {
                 left: l,
                 right: r,
                 colour: PaintColour::White,
                 kind: PaintKind::StopLine,
+                marking,
             });
             out.stop_lines.push((EndPatch { edge: ei, at_start, ring }, crossing_index));
         }
+    }
+
+    /// A new marking id.
+    fn new_marking(&mut self) -> usize {
+        self.markings += 1;
+        self.markings - 1
     }
 
     /// The carriageway of edge `e` as a closed ring (left curb forwards, right curb backwards).
@@ -333,6 +355,13 @@ mod tests {
             assert!(l.paint.iter().any(|p| p.kind == kind), "no {kind:?}");
         }
         assert!(!l.crossings.is_empty() && !l.lane_dividers.is_empty());
+        // Every marking id is used, and the dashes of a lane divider share theirs.
+        let mut used = vec![0usize; l.markings];
+        for p in &l.paint {
+            used[p.marking] += 1;
+        }
+        assert!(used.iter().all(|&n| n > 0));
+        assert!(l.markings < l.paint.len(), "{} markings for {} pieces", l.markings, l.paint.len());
         for d in l.road_dividers.iter().chain(&l.lane_dividers) {
             let ring = l.road_ring(d.edge);
             for p in &d.pts {

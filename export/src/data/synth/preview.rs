@@ -110,7 +110,8 @@ pub fn write_preview(path: &Path, inp: &PreviewInputs<'_>) -> Result<()> {
     for p in order {
         let (px, py) = to_px(p.x_m as f64, p.y_m as f64);
         if px >= ox && py >= oy && px < ox + bev as f64 && py < oy + bev as f64 {
-            put(&mut pic, px, py, intensity_colour(p.intensity));
+            // The generator's points are on nuScenes' 0..255 scale, the palette takes 0..1.
+            put(&mut pic, px, py, intensity_colour(p.intensity / 255.0));
         }
     }
     let draw_box = |b: &BoxInEgo, colour: [u8; 3], pic: &mut Picture| {
@@ -148,13 +149,13 @@ pub fn write_preview(path: &Path, inp: &PreviewInputs<'_>) -> Result<()> {
         [230, 230, 230],
     );
     for k in 0..400 {
-        pic.fill_rect(4 + k, ly + 20, 1, 20, intensity_colour(k as f32 * 0.25));
+        pic.fill_rect(4 + k, ly + 20, 1, 20, intensity_colour(k as f32 * 0.25 / 255.0));
     }
     for (k, label) in [(0, "0"), (100, "25"), (200, "50"), (300, "75"), (380, "100-255")] {
         pic.fill_rect(4 + k, ly + 40, 2, 6, [230, 230, 230]);
         pic.text(4 + k, ly + 50, label, 2, [230, 230, 230]);
     }
-    pic.text(420, ly + 24, "ASPHALT 3-15, CONCRETE 15-35, PAINT 50-100", 2, [200, 200, 200]);
+    pic.text(420, ly + 24, "ASPHALT 3-15, CONCRETE 15-35, PAINT 10-100", 2, [200, 200, 200]);
     pic.fill_rect(4, ly + 74, 14, 14, [255, 255, 255]);
     pic.text(24, ly + 75, "ANNOTATED BOX", 2, [200, 200, 200]);
     pic.fill_rect(220, ly + 74, 14, 14, [255, 80, 255]);

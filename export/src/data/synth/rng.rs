@@ -17,6 +17,10 @@ pub enum Stream {
     SceneTokens(u64),
     /// Dataset-wide table tokens (sensors, categories, logs, maps).
     DatasetTokens,
+    /// The LiDAR model of scene `n` (domain randomisation).
+    Sensor(u64),
+    /// The paint states of the markings of town `n`.
+    Paint(u64),
 }
 
 impl Stream {
@@ -27,6 +31,8 @@ impl Stream {
             Stream::Scene(n) => (3 << 32) | n,
             Stream::SceneTokens(n) => (4 << 32) | n,
             Stream::DatasetTokens => 5 << 32,
+            Stream::Sensor(n) => (6 << 32) | n,
+            Stream::Paint(n) => (7 << 32) | n,
         }
     }
 }

@@ -1,5 +1,5 @@
-//! Scenery behind the curbs: buildings set back from the sidewalks, trees in the verges and
-//! street-light poles on the sidewalks. Placement keeps clear of every road, sidewalk and
+//! Scenery behind the curbs: buildings set back from the sidewalks, trees and hedges in the
+//! verges and street-light poles on the sidewalks. Placement keeps clear of every road, sidewalk and
 //! intersection through a 1 m occupancy grid.
 
 use super::geom2::V2;
@@ -36,6 +36,21 @@ pub struct Tree {
     pub crown_m: f64,
 }
 
+/// A hedge: a box of foliage along the verge.
+#[derive(Clone, Copy, Debug)]
+pub struct Hedge {
+    /// Footprint centre.
+    pub center: V2,
+    /// Heading along the road, radians.
+    pub yaw_rad: f64,
+    /// Length, metres.
+    pub length_m: f64,
+    /// Depth, metres.
+    pub depth_m: f64,
+    /// Height, metres.
+    pub height_m: f64,
+}
+
 /// A street-light pole with an arm towards the road.
 #[derive(Clone, Copy, Debug)]
 pub struct Pole {
@@ -58,6 +73,8 @@ pub struct Scenery {
     pub trees: Vec<Tree>,
     /// Poles.
     pub poles: Vec<Pole>,
+    /// Hedges.
+    pub hedges: Vec<Hedge>,
 }
 
 const FREE: u8 = 0;
@@ -197,6 +214,26 @@ impl Scenery {
                         for q in Occupancy::rect_points(pos, 0.0, 2.0, 2.0) {
                             occ.mark(q, TAKEN);
                         }
+                    } else if rng.chance(0.5) {
+                        // Where there is no tree, often a hedge along the verge (LiDAR sees
+                        // vegetation at curb height, as on real roads).
+                        let length = rng.uniform(3.0, 9.0);
+                        let depth = rng.uniform(0.7, 1.4);
+                        let (p, t) = e.centerline.sample((s + length * 0.5).min(len));
+                        let center = p + t.left() * (side * (hw + sw + 0.9 + depth * 0.5));
+                        let pts = Occupancy::rect_points(center, t.angle(), length, depth);
+                        if pts.iter().all(|q| occ.free(*q)) {
+                            out.hedges.push(Hedge {
+                                center,
+                                yaw_rad: t.angle(),
+                                length_m: length,
+                                depth_m: depth,
+                                height_m: rng.uniform(0.6, 1.8),
+                            });
+                            for q in pts {
+                                occ.mark(q, TAKEN);
+                            }
+                        }
                     }
                     s += rng.uniform(8.0, 15.0);
                 }
@@ -270,6 +307,19 @@ impl Scenery {
             );
             let r = t.crown_m;
             mb.ellipsoid(t.pos, t.trunk_m + r * 0.8, [r, r, r * 0.85], leaves, NO_OBJECT);
+        }
+        for h in &self.hedges {
+            mb.cuboid(
+                h.center,
+                h.yaw_rad,
+                h.length_m,
+                h.depth_m,
+                super::world::GROUND_Z_M,
+                h.height_m,
+                leaves,
+                leaves,
+                NO_OBJECT,
+            );
         }
         let metal = Surface::of(Material::Metal);
         for p in &self.poles {
