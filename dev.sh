@@ -2,6 +2,7 @@
 # The two commands of the README:
 #   ./dev.sh demo [--out DIR]   the main job, end to end
 #   ./dev.sh test               the whole test suite
+#   ./dev.sh test-wgpu          the training tests on Burn's wgpu backend (opt-in, slow build)
 set -euo pipefail
 cd "$(dirname "$0")"
 cmd=${1:-help}
@@ -25,8 +26,17 @@ case "$cmd" in
     cargo build --release --locked --workspace --all-targets
     cargo test --release --locked --workspace "$@"
     ;;
+  test-wgpu)
+    # Training on a second Burn backend, wgpu over Vulkan (Mesa's lavapipe where there is no
+    # GPU), against Flex. Not part of `test`: the wgpu feature rebuilds Burn (about 35 more
+    # minutes cold on 2 cores), into the same target folder beside the default build.
+    scripts/provision-ort.sh
+    scripts/provision-vulkan.sh
+    cargo clippy --release --locked --workspace --all-targets --features lidar2map-export/wgpu -- -D warnings
+    cargo test --release --locked --workspace --features lidar2map-export/wgpu --test backend_wgpu "$@"
+    ;;
   *)
-    echo "usage: ./dev.sh demo [--out DIR] | ./dev.sh test" >&2
+    echo "usage: ./dev.sh demo [--out DIR] | ./dev.sh test | ./dev.sh test-wgpu" >&2
     exit 2
     ;;
 esac

@@ -9,7 +9,7 @@ use clap::Args;
 use lidar2map::{Error, Result};
 use lidar2map_export::data::source::Dataset;
 use lidar2map_export::model::params::trainable_params;
-use lidar2map_export::train::{prepare_dataset, train, Distillation, RunOptions, TrainConfig};
+use lidar2map_export::train::{prepare_dataset, train, Distillation, RunOptions, TrainConfig, TrainDevice};
 
 /// Arguments of `lidar2map ablate`.
 #[derive(Debug, Args)]
@@ -29,6 +29,9 @@ pub struct AblateArgs {
     /// Steps per variant (equal budgets).
     #[arg(long)]
     pub steps: usize,
+    /// Backend and device to train on: flex, wgpu[:N|:cpu], cuda[:N] or rocm[:N].
+    #[arg(long, default_value = "flex")]
+    pub device: String,
 }
 
 /// The variants: (name, distillation mode, FPD layers).
@@ -50,6 +53,8 @@ pub fn run(args: &AblateArgs) -> Result<()> {
     if args.steps == 0 {
         return Err(Error::InvalidArgument("ablate: --steps must be >= 1".into()));
     }
+    let device = TrainDevice::parse(&args.device)?;
+    device.open()?;
     let base = TrainConfig::preset(&args.preset)?;
     let mut dataset = Dataset::open(&args.data, args.version.as_deref())?;
     let described = dataset.describe();
@@ -73,7 +78,8 @@ pub fn run(args: &AblateArgs) -> Result<()> {
         let run_dir = args.out.join(&slug);
         let set = prepare_dataset(&mut dataset, &config, &args.out.join("prepared"))?;
         let start = Instant::now();
-        let options = RunOptions { run_dir, resume: false, steps: None, stop_after: None, progress: true };
+        let options =
+            RunOptions { run_dir, resume: false, steps: None, stop_after: None, progress: true, device };
         let outcome = train(&config, &set, &options)?;
         let seconds = start.elapsed().as_secs_f64();
         let report =

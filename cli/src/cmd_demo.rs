@@ -198,7 +198,14 @@ fn stage_train(args: &DemoArgs, out: &Path, data: &Stamp, rows: &mut Vec<Row>) -
     )?;
     DatasetRecord { data: out.join("data"), version: VERSION.into(), cache: dir.join("prepared") }
         .write(&dir)?;
-    let options = RunOptions { run_dir: dir.clone(), resume, steps: None, stop_after: None, progress: true };
+    let options = RunOptions {
+        run_dir: dir.clone(),
+        resume,
+        steps: None,
+        stop_after: None,
+        progress: true,
+        device: Default::default(),
+    };
     train(&config, &set, &options)?;
     let stamp = stage.complete(
         &inputs,

@@ -7,9 +7,10 @@ use std::time::Instant;
 use clap::Args;
 use lidar2map::{Error, Result};
 use lidar2map_export::data::source::Dataset;
+use lidar2map_export::train::bench::bench_steps;
 use lidar2map_export::train::summary::summarize;
 use lidar2map_export::train::{
-    prepare_dataset, train, DatasetRecord, Distillation, RunOptions, TrainConfig, TRAIN_PRESETS,
+    prepare_dataset, train, DatasetRecord, Distillation, RunOptions, TrainConfig, TrainDevice, TRAIN_PRESETS,
 };
 
 /// Arguments of `lidar2map train`.
@@ -55,6 +56,15 @@ pub struct TrainArgs {
     /// Print parameters and MACs per module and exit.
     #[arg(long)]
     pub summary: bool,
+    /// Backend and device to train on: flex (default), wgpu (wgpu's preferred adapter),
+    /// wgpu:N (N-th discrete GPU), wgpu:cpu, cuda[:N] or rocm[:N]. The backends besides flex
+    /// need the binary built with the cargo feature of the same name.
+    #[arg(long, default_value = "flex")]
+    pub device: String,
+    /// Time K training steps (after one warm-up step) on the prepared data and print samples
+    /// per second split into data, forward, backward and optimiser; trains nothing to disk.
+    #[arg(long, value_name = "K")]
+    pub bench_steps: Option<usize>,
 }
 
 /// The configuration the arguments name, with their overrides applied.
@@ -128,6 +138,8 @@ pub fn run(args: &TrainArgs) -> Result<()> {
             "train: --data DIR and --out RUN_DIR are required (or --summary)".into(),
         ));
     };
+    let device = TrainDevice::parse(&args.device)?;
+    device.open()?;
     let mut dataset = Dataset::open(data, args.version.as_deref())?;
     let cache = args.cache.clone().unwrap_or_else(|| out.join("prepared"));
     let start = Instant::now();
@@ -141,6 +153,11 @@ pub fn run(args: &TrainArgs) -> Result<()> {
         start.elapsed().as_secs_f64(),
         cache.display()
     );
+    if let Some(steps) = args.bench_steps {
+        let report = bench_steps(&config, &set, &device, steps)?;
+        println!("{}", report.table());
+        return Ok(());
+    }
     let start = Instant::now();
     let options = RunOptions {
         run_dir: out.clone(),
@@ -148,11 +165,12 @@ pub fn run(args: &TrainArgs) -> Result<()> {
         steps: args.steps,
         stop_after: None,
         progress: true,
+        device,
     };
     let outcome = train(&config, &set, &options)?;
     let last = outcome.state.validations.last();
     println!(
-        "trained {} steps in {:.1} s; validation mIoU {}; checkpoint {}",
+        "trained {} steps on {device} in {:.1} s; validation mIoU {}; checkpoint {}",
         outcome.state.step,
         start.elapsed().as_secs_f64(),
         last.map(|v| format!("{:.1} % ({:?})", 100.0 * v.report.miou, v.report.iou))

@@ -8,8 +8,6 @@
 
 use burn::config::Config;
 use burn::tensor::activation::{log_softmax, softmax};
-use burn::tensor::module::interpolate;
-use burn::tensor::ops::{InterpolateMode, InterpolateOptions};
 use burn::tensor::{Int, Tensor, TensorData};
 use lidar2map::{Error, Result};
 use rayon::prelude::*;
@@ -214,13 +212,7 @@ pub fn logit_kd(teacher_logits: Tensor<4>, student_logits: Tensor<4>, temperatur
 /// # Shapes
 /// - `map`: `[B, C, H, W]` → `[B, C, size[0], size[1]]`
 pub fn resize_bilinear(map: Tensor<4>, size: [usize; 2]) -> Tensor<4> {
-    let [_, _, h, w] = map.dims();
-    if [h, w] == size {
-        return map;
-    }
-    let options =
-        InterpolateOptions::new(InterpolateMode::Bilinear).with_align_corners(false).with_output_size(size);
-    interpolate(map, options)
+    crate::model::resize::resize_bilinear(map, size, crate::model::resize::Corners::HalfPixel)
 }
 
 /// Settings of the feature distillation's tree filters.

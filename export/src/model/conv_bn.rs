@@ -88,22 +88,3 @@ pub fn conv_bn_chain(
 pub fn forward_chain(chain: &[ConvBn], x: Tensor<4>) -> Tensor<4> {
     chain.iter().fold(x, |x, unit| unit.forward_relu(x))
 }
-
-/// Bilinear (align-corners) resize of a feature map to `[rows, cols]`; returns the input
-/// unchanged when it already has that size.
-///
-/// # Shapes
-/// - `x`: `[batch, channels, height, width]`
-/// - output: `[batch, channels, rows, cols]`
-pub fn resize_bilinear(x: Tensor<4>, rows: usize, cols: usize) -> Tensor<4> {
-    let [_, _, h, w] = x.dims();
-    if h == rows && w == cols {
-        return x;
-    }
-    burn::tensor::module::interpolate(
-        x,
-        burn::tensor::ops::InterpolateOptions::new(burn::tensor::ops::InterpolateMode::Bilinear)
-            .with_align_corners(true)
-            .with_output_size([rows, cols]),
-    )
-}

@@ -6,7 +6,8 @@ use burn::nn::conv::{Conv2d, Conv2dConfig};
 use burn::prelude::*;
 use burn::tensor::activation::relu;
 
-use super::conv_bn::{resize_bilinear, ConvBn, ConvBnConfig};
+use super::conv_bn::{ConvBn, ConvBnConfig};
+use super::resize::{resize_bilinear, Corners};
 
 /// Largest number of pyramid stages (layer1..layer6).
 pub const MAX_FPD_LAYERS: usize = 6;
@@ -108,7 +109,7 @@ impl Fpd {
         for stage in &self.stages {
             x = stage.forward(x);
             levels.push(x.clone());
-            upsampled.push(resize_bilinear(x.clone(), self.rows, self.cols));
+            upsampled.push(resize_bilinear(x.clone(), [self.rows, self.cols], Corners::Aligned));
         }
         let head = self.head2.forward_relu(self.head1.forward_relu(Tensor::cat(upsampled, 1)));
         FpdOutput { levels, logits: self.classifier.forward(head) }

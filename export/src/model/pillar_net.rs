@@ -13,7 +13,8 @@ use burn::prelude::*;
 use burn::tensor::activation::relu;
 use burn::tensor::IndexingUpdateOp;
 
-use super::conv_bn::{conv_bn_chain, forward_chain, resize_bilinear, ConvBn, ConvBnConfig};
+use super::conv_bn::{conv_bn_chain, forward_chain, ConvBn, ConvBnConfig};
+use super::resize::{resize_bilinear, Corners};
 
 /// Number of per-point input features (see `lidar2map::model_meta::POINT_FEATURES`).
 pub const POINT_FEATURE_COUNT: usize = 15;
@@ -134,8 +135,8 @@ impl PillarNet {
         let up = Tensor::cat(
             vec![
                 self.up1.forward_relu(x1),
-                self.up2.forward_relu(resize_bilinear(x2, rows, cols)),
-                self.up3.forward_relu(resize_bilinear(x3, rows, cols)),
+                self.up2.forward_relu(resize_bilinear(x2, [rows, cols], Corners::Aligned)),
+                self.up3.forward_relu(resize_bilinear(x3, [rows, cols], Corners::Aligned)),
             ],
             1,
         );

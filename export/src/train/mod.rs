@@ -9,11 +9,15 @@
 //! - [`checkpoint`]: model, optimiser and loop state on disk, resume;
 //! - [`plot`]: loss and mIoU curves as PNG;
 //! - [`run`]: the training loop;
-//! - [`summary`]: parameters and MACs per module.
+//! - [`summary`]: parameters and MACs per module;
+//! - [`device`]: the backend and device training runs on (`--device`);
+//! - [`bench`](mod@bench): a step's time split into data, forward, backward and optimiser.
 
+pub mod bench;
 pub mod checkpoint;
 pub mod config;
 pub mod dataset;
+pub mod device;
 pub mod plot;
 pub mod run;
 pub mod step;
@@ -22,5 +26,6 @@ pub mod validate;
 
 pub use config::{Distillation, OptimConfig, TrainConfig, TRAIN_PRESETS};
 pub use dataset::{prepare_dataset, DatasetRecord, PreparedSample, PreparedSet, SampleLayout};
+pub use device::{TrainBackend, TrainDevice};
 pub use run::{train, RunOptions, RunOutcome};
 pub use step::TrainModel;

@@ -16,6 +16,7 @@ use crate::model::init::SplitMix64;
 use super::checkpoint::{latest_checkpoint, load_checkpoint, save_checkpoint, LoopState, CONFIG_FILE};
 use super::config::TrainConfig;
 use super::dataset::{PreparedSample, PreparedSet};
+use super::device::TrainDevice;
 use super::plot::{smooth, write_plot, Series, PALETTE};
 use super::step::{optimizer, train_step, Batch, StepLosses, TrainModel};
 use super::validate::{evaluate, ValidationMetrics};
@@ -34,6 +35,9 @@ pub struct RunOptions {
     pub stop_after: Option<usize>,
     /// Show progress bars.
     pub progress: bool,
+    /// The backend and device to train on (`--device`; Flex by default). A checkpoint
+    /// written on one backend resumes on any other.
+    pub device: TrainDevice,
 }
 
 /// What a finished run leaves.
@@ -59,7 +63,8 @@ impl std::fmt::Debug for RunOutcome {
     }
 }
 
-/// The device training runs on: the CPU `flex` backend with autodiff.
+/// The default training device: the CPU `flex` backend with autodiff (see [`TrainDevice`]
+/// for the others).
 pub fn train_device() -> Device {
     Device::flex().autodiff()
 }
@@ -205,7 +210,7 @@ fn validate_and_save(
 pub fn train(config: &TrainConfig, data: &PreparedSet, options: &RunOptions) -> Result<RunOutcome> {
     let run_dir = &options.run_dir;
     std::fs::create_dir_all(run_dir).map_err(|e| Error::io(run_dir, e))?;
-    let device = train_device();
+    let device = options.device.open_autodiff()?;
     if data.train.is_empty() {
         return Err(Error::InvalidArgument("training: no training frame".into()));
     }

@@ -1,6 +1,8 @@
 //! One optimisation step: the trained modules, a batch on the device, forward of the student
 //! (and teacher), the distillation loss, backward and the Adam update.
 
+use std::time::{Duration, Instant};
+
 use burn::module::Module;
 use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
 use burn::prelude::*;
@@ -162,6 +164,17 @@ pub fn forward_loss(model: &TrainModel, batch: &Batch, loss: &DistillLoss) -> Re
     loss.forward(&student, teacher.as_ref(), &batch.labels, Some(s.pillar_bev), kd_size)
 }
 
+/// Wall-clock time of the phases of one step (see [`timed_train_step`]).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct PhaseTimes {
+    /// Forward of both branches and the loss, read back to the host.
+    pub forward: Duration,
+    /// Backward and the gradients collected per parameter.
+    pub backward: Duration,
+    /// The Adam update.
+    pub optimiser: Duration,
+}
+
 /// One optimisation step at learning rate `lr`: returns the updated model and the losses.
 /// Errors (before any update) when a loss is not finite.
 pub fn train_step(
@@ -171,12 +184,45 @@ pub fn train_step(
     loss: &DistillLoss,
     lr: f64,
 ) -> Result<(TrainModel, StepLosses)> {
+    timed_train_step(model, optim, batch, loss, lr, None).map(|(m, l, _)| (m, l))
+}
+
+/// [`train_step`] with the time of each phase. With `sync_on` the device is synchronised
+/// after the backward and after the update, so that asynchronous backends (wgpu, CUDA) charge
+/// each phase its own work; the forward is already synchronised by reading the losses.
+pub fn timed_train_step(
+    model: TrainModel,
+    optim: &mut ModuleOptimizer,
+    batch: &Batch,
+    loss: &DistillLoss,
+    lr: f64,
+    sync_on: Option<&Device>,
+) -> Result<(TrainModel, StepLosses, PhaseTimes)> {
+    let sync = || -> Result<()> {
+        match sync_on {
+            Some(device) => {
+                device.sync().map_err(|e| Error::Internal(format!("training device synchronisation: {e:?}")))
+            }
+            None => Ok(()),
+        }
+    };
+    let start = Instant::now();
     let terms = forward_loss(&model, batch, loss)?;
     let losses = StepLosses::read(&terms);
     if !losses.total.is_finite() {
         return Err(Error::Internal(format!("training loss is not finite: {losses:?}")));
     }
+    let forwarded = Instant::now();
     let grads = terms.total.backward();
     let grads = GradientsParams::from_grads(grads, &model);
-    Ok((optim.step(lr, model, grads), losses))
+    sync()?;
+    let backwarded = Instant::now();
+    let model = optim.step(lr, model, grads);
+    sync()?;
+    let times = PhaseTimes {
+        forward: forwarded - start,
+        backward: backwarded - forwarded,
+        optimiser: backwarded.elapsed(),
+    };
+    Ok((model, losses, times))
 }

@@ -1,9 +1,12 @@
 //! The tree filter as a Burn custom operation (backend extension) with a hand-written backward.
 //!
-//! The extension trait [`TreeFilterBackend`] is implemented for the `Flex` CPU backend and for
-//! `Autodiff` over any backend that implements it. Both run the CPU kernels of
-//! [`super::filter`]; the autodiff implementation records a backward step that
-//! returns gradients for the features and for the edge distances.
+//! The extension trait [`TreeFilterBackend`] is implemented for the `Flex` CPU backend, for
+//! Burn's CubeCL backend (`Cube`: wgpu, CUDA, ROCm; cargo features `wgpu`, `cuda`, `rocm`) and
+//! for `Autodiff` over any backend that implements it. All run the CPU kernels of
+//! [`super::filter`]: the inputs are read back to the host and the result uploaded, which on a
+//! GPU costs one synchronisation per filter (the sweeps are sequential along the tree; a device
+//! kernel for them is not written yet). The autodiff implementation records a backward step
+//! that returns gradients for the features and for the edge distances.
 
 use std::sync::Arc;
 
@@ -48,7 +51,7 @@ impl TreeSet {
 }
 
 /// The tree filter as a backend operation.
-#[backend_extension(Flex, Autodiff)]
+#[backend_extension(Flex, Cube: cfg(any(feature = "wgpu", feature = "cuda", feature = "rocm")), Autodiff)]
 pub trait TreeFilterBackend: Backend {
     /// Filters `features` along one spanning tree per batch item.
     ///
@@ -129,6 +132,17 @@ impl TreeFilterBackend for Flex {
         trees: TreeSet,
     ) -> FloatTensor<Self> {
         forward_on::<Flex>(features, edge_dist, &trees)
+    }
+}
+
+#[cfg(any(feature = "wgpu", feature = "cuda", feature = "rocm"))]
+impl TreeFilterBackend for burn::backend::Cube {
+    fn tree_filter(
+        features: FloatTensor<Self>,
+        edge_dist: FloatTensor<Self>,
+        trees: TreeSet,
+    ) -> FloatTensor<Self> {
+        forward_on::<Self>(features, edge_dist, &trees)
     }
 }
 

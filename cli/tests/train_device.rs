@@ -1,0 +1,63 @@
+//! `lidar2map train --device` and `--bench-steps` as a user runs them, on the real Argoverse 2
+//! log in `../shared/data` (LiDAR-only: `--cameras 0`).
+
+mod common;
+
+use common::{lidar2map, shared_dir, text};
+
+fn train(extra: &[&str]) -> std::process::Output {
+    let dir = tempfile::tempdir().unwrap();
+    let av2 = shared_dir().join("data/av2-7fab2350");
+    let run = dir.path().join("run");
+    let base = ["train", "--data", av2.to_str().unwrap(), "--out", run.to_str().unwrap()];
+    let preset = ["--preset", "cpu_demo", "--cameras", "0"];
+    lidar2map(&[&base[..], &preset[..], extra].concat(), &[])
+}
+
+fn fails(extra: &[&str]) -> String {
+    let out = train(extra);
+    let (stdout, stderr) = text(&out);
+    assert!(!out.status.success(), "{extra:?} succeeded:\n{stdout}");
+    assert!(stderr.starts_with("lidar2map: error [100]"), "{stderr}");
+    stderr
+}
+
+#[test]
+fn bad_devices_are_typed_errors_that_say_what_to_do() {
+    let e = fails(&["--device", "tpu"]);
+    assert!(e.contains("unknown backend `tpu`") && e.contains("cuda:N"), "{e}");
+    let e = fails(&["--device", "cuda:x"]);
+    assert!(e.contains("index `x` is not a number"), "{e}");
+    let e = fails(&["--device", "flex:2"]);
+    assert!(e.contains("takes no index"), "{e}");
+    // The README's build has no CUDA or ROCm backend: the error names the cargo feature.
+    for (device, feature) in [("cuda:0", "cuda"), ("rocm", "rocm")] {
+        let e = fails(&["--device", device]);
+        assert!(e.contains("built without") && e.contains(&format!("--features {feature}")), "{e}");
+    }
+}
+
+#[test]
+fn bench_steps_prints_where_the_time_goes() {
+    let out = train(&["--bench-steps", "2"]);
+    let (stdout, stderr) = text(&out);
+    assert!(out.status.success(), "{stdout}\n{stderr}");
+    assert!(stdout.contains("2 timed steps of batch 2 on flex"), "{stdout}");
+    for phase in ["data", "forward", "backward", "optimiser", "total"] {
+        let line = stdout
+            .lines()
+            .find(|l| l.starts_with(phase))
+            .unwrap_or_else(|| panic!("no {phase} line: {stdout}"));
+        let seconds: f64 = line.split_whitespace().nth(1).unwrap().parse().unwrap();
+        assert!(seconds > 0.0, "{line}");
+    }
+    let rate: f64 = stdout
+        .lines()
+        .find_map(|l| l.strip_suffix(" samples/s"))
+        .unwrap_or_else(|| panic!("no samples/s: {stdout}"))
+        .parse()
+        .unwrap();
+    assert!(rate > 0.0, "{stdout}");
+    let e = fails(&["--bench-steps", "0"]);
+    assert!(e.contains("at least 1 step"), "{e}");
+}

@@ -1,0 +1,131 @@
+//! `train --bench-steps K`: where a training step's time goes, on any backend.
+//!
+//! The model of the configuration is built on the device and trained for one warm-up step
+//! (shader compilation and autotuning on CubeCL backends happen there), then for `K` timed
+//! steps. Each step is split into data (batch assembly from the prepared samples and the
+//! upload to the device), forward (both branches and the loss, read back), backward (with
+//! the per-parameter gradients) and the optimiser's update, the device synchronised between
+//! phases so that an asynchronous backend charges each phase its own work. Nothing is written
+//! to disk.
+
+use std::time::{Duration, Instant};
+
+use lidar2map::{Error, Result};
+
+use super::config::TrainConfig;
+use super::dataset::{PreparedSample, PreparedSet};
+use super::device::TrainDevice;
+use super::run::batch_indices;
+use super::step::{optimizer, timed_train_step, Batch, PhaseTimes, TrainModel};
+
+/// The figures of a step benchmark.
+#[derive(Clone, Debug, PartialEq)]
+pub struct BenchReport {
+    /// The device benchmarked.
+    pub device: TrainDevice,
+    /// Timed steps (after the warm-up step).
+    pub steps: usize,
+    /// Frames per step.
+    pub batch_size: usize,
+    /// The warm-up step, whole.
+    pub warm_up: Duration,
+    /// Batch assembly and upload, summed over the timed steps.
+    pub data: Duration,
+    /// Forward, backward and optimiser, summed over the timed steps.
+    pub phases: PhaseTimes,
+    /// The student's segmentation loss of every timed step (to compare backends).
+    pub losses: Vec<f32>,
+}
+
+impl BenchReport {
+    /// The timed steps' total wall time.
+    pub fn total(&self) -> Duration {
+        self.data + self.phases.forward + self.phases.backward + self.phases.optimiser
+    }
+
+    /// Training samples (frames) per second over the timed steps.
+    pub fn samples_per_second(&self) -> f64 {
+        (self.steps * self.batch_size) as f64 / self.total().as_secs_f64().max(1e-12)
+    }
+
+    /// A table of the figures, one phase per line.
+    pub fn table(&self) -> String {
+        let per_step = |d: Duration| d.as_secs_f64() / self.steps.max(1) as f64;
+        let share = |d: Duration| 100.0 * d.as_secs_f64() / self.total().as_secs_f64().max(1e-12);
+        let mut out = format!(
+            "{} timed steps of batch {} on {} (after a warm-up step of {:.2} s)\n",
+            self.steps,
+            self.batch_size,
+            self.device,
+            self.warm_up.as_secs_f64()
+        );
+        out.push_str(&format!("{:<10} {:>10} {:>7}\n", "phase", "s/step", "share"));
+        for (name, d) in [
+            ("data", self.data),
+            ("forward", self.phases.forward),
+            ("backward", self.phases.backward),
+            ("optimiser", self.phases.optimiser),
+        ] {
+            out.push_str(&format!("{name:<10} {:>10.4} {:>6.1} %\n", per_step(d), share(d)));
+        }
+        out.push_str(&format!(
+            "{:<10} {:>10.4} {:>6.1} %\n{:.2} samples/s",
+            "total",
+            per_step(self.total()),
+            100.0,
+            self.samples_per_second()
+        ));
+        out
+    }
+}
+
+/// Runs the step benchmark of `config` on `device` over the training frames of `data`.
+pub fn bench_steps(
+    config: &TrainConfig,
+    data: &PreparedSet,
+    device: &TrainDevice,
+    steps: usize,
+) -> Result<BenchReport> {
+    if steps == 0 {
+        return Err(Error::InvalidArgument("--bench-steps: expected at least 1 step, found 0".into()));
+    }
+    if data.train.is_empty() {
+        return Err(Error::InvalidArgument("--bench-steps: no training frame".into()));
+    }
+    config.validate()?;
+    let burn_device = device.open_autodiff()?;
+    let mut model = TrainModel::init(config, &burn_device)?;
+    let mut optim = optimizer(config);
+    let loss = config.effective_loss().init();
+    let lr = config.optim.learning_rate;
+    let mut report = BenchReport {
+        device: *device,
+        steps,
+        batch_size: config.batch_size,
+        warm_up: Duration::ZERO,
+        data: Duration::ZERO,
+        phases: PhaseTimes::default(),
+        losses: Vec::with_capacity(steps),
+    };
+    for step in 0..=steps {
+        let start = Instant::now();
+        let picks = batch_indices(config.seed, step, config.batch_size, data.train.len());
+        let samples: Vec<&PreparedSample> = picks.iter().filter_map(|&i| data.train.get(i)).collect();
+        let batch = Batch::new(&samples, &data.layout, &burn_device)?;
+        burn_device.sync().map_err(|e| Error::Internal(format!("training device synchronisation: {e:?}")))?;
+        let data_time = start.elapsed();
+        let (next, losses, times) =
+            timed_train_step(model, &mut optim, &batch, &loss, lr, Some(&burn_device))?;
+        model = next;
+        if step == 0 {
+            report.warm_up = start.elapsed();
+            continue;
+        }
+        report.data += data_time;
+        report.phases.forward += times.forward;
+        report.phases.backward += times.backward;
+        report.phases.optimiser += times.optimiser;
+        report.losses.push(losses.student_seg);
+    }
+    Ok(report)
+}
