@@ -204,7 +204,7 @@ fn stage_train(args: &DemoArgs, out: &Path, data: &Stamp, rows: &mut Vec<Row>) -
         steps: None,
         stop_after: None,
         progress: true,
-        device: Default::default(),
+        devices: Default::default(),
     };
     train(&config, &set, &options)?;
     let stamp = stage.complete(

@@ -10,7 +10,8 @@ use lidar2map_export::data::source::Dataset;
 use lidar2map_export::train::bench::bench_steps;
 use lidar2map_export::train::summary::summarize;
 use lidar2map_export::train::{
-    prepare_dataset, train, DatasetRecord, Distillation, RunOptions, TrainConfig, TrainDevice, TRAIN_PRESETS,
+    prepare_dataset, train, DatasetRecord, Distillation, RunOptions, TrainConfig, TrainDevice, TrainDevices,
+    TRAIN_PRESETS,
 };
 
 /// Arguments of `lidar2map train`.
@@ -61,6 +62,15 @@ pub struct TrainArgs {
     /// need the binary built with the cargo feature of the same name.
     #[arg(long, default_value = "flex")]
     pub device: String,
+    /// Data-parallel training on several devices of one backend, comma-separated
+    /// (`cuda:0,cuda:1`, `wgpu:0,wgpu:1`): each step's batch is split over them and their
+    /// gradients summed on the first, so the effective batch stays the configuration's and the
+    /// learning rate needs no change (a device may be named twice: gradient accumulation).
+    #[arg(long, conflicts_with = "device", value_name = "LIST")]
+    pub devices: Option<String>,
+    /// Frames per step, the effective batch over all devices (overrides the configuration).
+    #[arg(long)]
+    pub batch: Option<usize>,
     /// Time K training steps (after one warm-up step) on the prepared data and print samples
     /// per second split into data, forward, backward and optimiser; trains nothing to disk.
     #[arg(long, value_name = "K")]
@@ -94,6 +104,9 @@ pub fn resolve_config(args: &TrainArgs) -> Result<TrainConfig> {
     }
     if let Some(n) = args.val_every {
         config.val_every = n;
+    }
+    if let Some(n) = args.batch {
+        config.batch_size = n;
     }
     config.validate()?;
     Ok(config)
@@ -138,8 +151,12 @@ pub fn run(args: &TrainArgs) -> Result<()> {
             "train: --data DIR and --out RUN_DIR are required (or --summary)".into(),
         ));
     };
-    let device = TrainDevice::parse(&args.device)?;
-    device.open()?;
+    let devices = match &args.devices {
+        Some(list) => TrainDevices::parse(list)?,
+        None => TrainDevice::parse(&args.device)?.into(),
+    };
+    let replicas = devices.open()?;
+    replicas.shards(config.batch_size)?;
     let mut dataset = Dataset::open(data, args.version.as_deref())?;
     let cache = args.cache.clone().unwrap_or_else(|| out.join("prepared"));
     let start = Instant::now();
@@ -154,7 +171,7 @@ pub fn run(args: &TrainArgs) -> Result<()> {
         cache.display()
     );
     if let Some(steps) = args.bench_steps {
-        let report = bench_steps(&config, &set, &device, steps)?;
+        let report = bench_steps(&config, &set, &devices, steps)?;
         println!("{}", report.table());
         return Ok(());
     }
@@ -165,12 +182,12 @@ pub fn run(args: &TrainArgs) -> Result<()> {
         steps: args.steps,
         stop_after: None,
         progress: true,
-        device,
+        devices: devices.clone(),
     };
     let outcome = train(&config, &set, &options)?;
     let last = outcome.state.validations.last();
     println!(
-        "trained {} steps on {device} in {:.1} s; validation mIoU {}; checkpoint {}",
+        "trained {} steps on {devices} in {:.1} s; validation mIoU {}; checkpoint {}",
         outcome.state.step,
         start.elapsed().as_secs_f64(),
         last.map(|v| format!("{:.1} % ({:?})", 100.0 * v.report.miou, v.report.iou))

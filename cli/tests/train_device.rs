@@ -1,4 +1,4 @@
-//! `lidar2map train --device` and `--bench-steps` as a user runs them, on the real Argoverse 2
+//! `lidar2map train --device`, `--devices` and `--bench-steps` as a user runs them, on the real Argoverse 2
 //! log in `../shared/data` (LiDAR-only: `--cameras 0`).
 
 mod common;
@@ -60,4 +60,19 @@ fn bench_steps_prints_where_the_time_goes() {
     assert!(rate > 0.0, "{stdout}");
     let e = fails(&["--bench-steps", "0"]);
     assert!(e.contains("at least 1 step"), "{e}");
+}
+
+#[test]
+fn devices_train_data_parallel_and_refuse_mixed_backends() {
+    let e = fails(&["--devices", "cuda:0,wgpu:0"]);
+    assert!(e.contains("mixed backends (cuda and wgpu)") && e.contains("cuda:0,cuda:1"), "{e}");
+    let e = fails(&["--devices", "flex,flex,flex"]);
+    assert!(e.contains("batch of 2 frames cannot be split over 3 devices") && e.contains("--batch"), "{e}");
+    let e = fails(&["--devices", "cuda:0,cuda:1"]);
+    assert!(e.contains("built without") && e.contains("--features cuda"), "{e}");
+    // Two replicas on the one CPU device: the step benchmark runs a data-parallel step.
+    let out = train(&["--devices", "flex,flex", "--batch", "4", "--bench-steps", "1"]);
+    let (stdout, stderr) = text(&out);
+    assert!(out.status.success(), "{stdout}\n{stderr}");
+    assert!(stdout.contains("1 timed steps of batch 4 on flex,flex"), "{stdout}");
 }

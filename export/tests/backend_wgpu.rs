@@ -159,7 +159,7 @@ fn three_training_steps_match_flex_and_a_wgpu_checkpoint_resumes_on_flex() {
         steps,
         stop_after: None,
         progress: false,
-        device: TrainDevice::parse(device).unwrap(),
+        devices: TrainDevice::parse(device).unwrap().into(),
     };
     let trained = train(&short, &data, &options("wgpu", false, None)).unwrap();
     assert_eq!(trained.state.step, 3);

@@ -18,7 +18,7 @@ fn options(dir: &std::path::Path, resume: bool, stop_after: Option<usize>) -> Ru
         steps: None,
         stop_after,
         progress: false,
-        device: Default::default(),
+        devices: Default::default(),
     }
 }
 

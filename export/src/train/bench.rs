@@ -14,15 +14,15 @@ use lidar2map::{Error, Result};
 
 use super::config::TrainConfig;
 use super::dataset::{PreparedSample, PreparedSet};
-use super::device::TrainDevice;
+use super::parallel::TrainDevices;
 use super::run::batch_indices;
-use super::step::{optimizer, timed_train_step, Batch, PhaseTimes, TrainModel};
+use super::step::{optimizer, PhaseTimes, TrainModel};
 
 /// The figures of a step benchmark.
 #[derive(Clone, Debug, PartialEq)]
 pub struct BenchReport {
-    /// The device benchmarked.
-    pub device: TrainDevice,
+    /// The device(s) benchmarked.
+    pub devices: TrainDevices,
     /// Timed steps (after the warm-up step).
     pub steps: usize,
     /// Frames per step.
@@ -56,7 +56,7 @@ impl BenchReport {
             "{} timed steps of batch {} on {} (after a warm-up step of {:.2} s)\n",
             self.steps,
             self.batch_size,
-            self.device,
+            self.devices,
             self.warm_up.as_secs_f64()
         );
         out.push_str(&format!("{:<10} {:>10} {:>7}\n", "phase", "s/step", "share"));
@@ -79,11 +79,12 @@ impl BenchReport {
     }
 }
 
-/// Runs the step benchmark of `config` on `device` over the training frames of `data`.
+/// Runs the step benchmark of `config` on `devices` (one, or several for a data-parallel step)
+/// over the training frames of `data`.
 pub fn bench_steps(
     config: &TrainConfig,
     data: &PreparedSet,
-    device: &TrainDevice,
+    devices: &TrainDevices,
     steps: usize,
 ) -> Result<BenchReport> {
     if steps == 0 {
@@ -93,13 +94,13 @@ pub fn bench_steps(
         return Err(Error::InvalidArgument("--bench-steps: no training frame".into()));
     }
     config.validate()?;
-    let burn_device = device.open_autodiff()?;
-    let mut model = TrainModel::init(config, &burn_device)?;
+    let replicas = devices.open()?;
+    let mut model = TrainModel::init(config, replicas.main())?;
     let mut optim = optimizer(config);
     let loss = config.effective_loss().init();
     let lr = config.optim.learning_rate;
     let mut report = BenchReport {
-        device: *device,
+        devices: devices.clone(),
         steps,
         batch_size: config.batch_size,
         warm_up: Duration::ZERO,
@@ -111,11 +112,10 @@ pub fn bench_steps(
         let start = Instant::now();
         let picks = batch_indices(config.seed, step, config.batch_size, data.train.len());
         let samples: Vec<&PreparedSample> = picks.iter().filter_map(|&i| data.train.get(i)).collect();
-        let batch = Batch::new(&samples, &data.layout, &burn_device)?;
-        burn_device.sync().map_err(|e| Error::Internal(format!("training device synchronisation: {e:?}")))?;
+        let shards = replicas.batches(&samples, &data.layout)?;
+        replicas.sync()?;
         let data_time = start.elapsed();
-        let (next, losses, times) =
-            timed_train_step(model, &mut optim, &batch, &loss, lr, Some(&burn_device))?;
+        let (next, losses, times) = replicas.step(model, &mut optim, &shards, &loss, lr, true)?;
         model = next;
         if step == 0 {
             report.warm_up = start.elapsed();

@@ -11,13 +11,17 @@
 //! - [`run`]: the training loop;
 //! - [`summary`]: parameters and MACs per module;
 //! - [`device`]: the backend and device training runs on (`--device`);
+//! - [`parallel`]: data-parallel steps over several devices of one backend (`--devices`);
+//! - [`ablation`]: the distillation and FPD-depth ablations over seeds (`lidar2map ablate`);
 //! - [`bench`](mod@bench): a step's time split into data, forward, backward and optimiser.
 
+pub mod ablation;
 pub mod bench;
 pub mod checkpoint;
 pub mod config;
 pub mod dataset;
 pub mod device;
+pub mod parallel;
 pub mod plot;
 pub mod run;
 pub mod step;
@@ -27,5 +31,6 @@ pub mod validate;
 pub use config::{Distillation, OptimConfig, TrainConfig, TRAIN_PRESETS};
 pub use dataset::{prepare_dataset, DatasetRecord, PreparedSample, PreparedSet, SampleLayout};
 pub use device::{TrainBackend, TrainDevice};
+pub use parallel::{Replicas, TrainDevices};
 pub use run::{train, RunOptions, RunOutcome};
 pub use step::TrainModel;

@@ -16,10 +16,10 @@ use crate::model::init::SplitMix64;
 use super::checkpoint::{latest_checkpoint, load_checkpoint, save_checkpoint, LoopState, CONFIG_FILE};
 use super::config::TrainConfig;
 use super::dataset::{PreparedSample, PreparedSet};
-use super::device::TrainDevice;
+use super::parallel::TrainDevices;
 use super::plot::{smooth, write_plot, Series, PALETTE};
-use super::step::{optimizer, train_step, Batch, StepLosses, TrainModel};
-use super::validate::{evaluate, ValidationMetrics};
+use super::step::{optimizer, StepLosses, TrainModel};
+use super::validate::{evaluate, evaluate_teacher, ValidationMetrics};
 
 /// How to run the loop.
 #[derive(Clone, Debug, PartialEq)]
@@ -35,9 +35,10 @@ pub struct RunOptions {
     pub stop_after: Option<usize>,
     /// Show progress bars.
     pub progress: bool,
-    /// The backend and device to train on (`--device`; Flex by default). A checkpoint
-    /// written on one backend resumes on any other.
-    pub device: TrainDevice,
+    /// The backend and device(s) to train on (`--device`, or `--devices` for data-parallel
+    /// training, see [`super::parallel`]; Flex by default). A checkpoint written on one backend
+    /// or device count resumes on any other.
+    pub devices: TrainDevices,
 }
 
 /// What a finished run leaves.
@@ -63,8 +64,8 @@ impl std::fmt::Debug for RunOutcome {
     }
 }
 
-/// The default training device: the CPU `flex` backend with autodiff (see [`TrainDevice`]
-/// for the others).
+/// The default training device: the CPU `flex` backend with autodiff (see
+/// [`super::TrainDevice`] for the others).
 pub fn train_device() -> Device {
     Device::flex().autodiff()
 }
@@ -133,7 +134,8 @@ fn write_csv(path: &Path, rows: &[Vec<Option<f64>>]) -> Result<()> {
 }
 
 /// Writes `loss.png` (smoothed per-step terms, each times its weight in `config`, so they add
-/// up to the total) and `miou.png` (validation mIoU per class).
+/// up to the total) and `miou.png` (validation mIoU per class, and the teacher's mIoU where
+/// one trains).
 pub fn write_plots(run_dir: &Path, state: &LoopState, config: &TrainConfig) -> Result<()> {
     let rows = read_csv(&run_dir.join("losses.csv"), None)?;
     let l = config.effective_loss();
@@ -164,6 +166,14 @@ pub fn write_plots(run_dir: &Path, state: &LoopState, config: &TrainConfig) -> R
             colour: PALETTE[0],
             points: state.validations.iter().map(|v| (v.step as f64, 100.0 * v.report.miou)).collect(),
         }];
+        let teacher: Vec<(f64, f64)> = state
+            .validations
+            .iter()
+            .filter_map(|v| Some((v.step as f64, 100.0 * v.teacher.as_ref()?.miou)))
+            .collect();
+        if !teacher.is_empty() {
+            series.push(Series { name: "teacher miou".into(), colour: PALETTE[4], points: teacher });
+        }
         for (c, name) in first.classes.iter().enumerate().skip(1) {
             series.push(Series {
                 name: name.clone(),
@@ -191,11 +201,13 @@ fn validate_and_save(
 ) -> Result<PathBuf> {
     if !data.val.is_empty() {
         let report = evaluate(&model.student, &data.val, &data.layout, device)?;
+        let teacher = evaluate_teacher(model, &data.val, &data.layout, device)?;
         state.validations.retain(|v| v.step != state.step);
         state.validations.push(ValidationMetrics {
             step: state.step,
             classes: config.student.classes.clone(),
             report,
+            teacher,
         });
         let json = serde_json::to_string_pretty(&state.validations)
             .map_err(|e| Error::Internal(format!("metrics JSON: {e}")))?;
@@ -210,7 +222,8 @@ fn validate_and_save(
 pub fn train(config: &TrainConfig, data: &PreparedSet, options: &RunOptions) -> Result<RunOutcome> {
     let run_dir = &options.run_dir;
     std::fs::create_dir_all(run_dir).map_err(|e| Error::io(run_dir, e))?;
-    let device = options.device.open_autodiff()?;
+    let replicas = options.devices.open()?;
+    let device = replicas.main().clone();
     if data.train.is_empty() {
         return Err(Error::InvalidArgument("training: no training frame".into()));
     }
@@ -235,6 +248,7 @@ pub fn train(config: &TrainConfig, data: &PreparedSet, options: &RunOptions) -> 
     if let Some(steps) = options.steps {
         state.total_steps = steps;
     }
+    replicas.shards(config.batch_size)?;
     config.save_checked(&run_dir.join(CONFIG_FILE))?;
     let csv_path = run_dir.join("losses.csv");
     write_csv(&csv_path, &read_csv(&csv_path, Some(state.step)).unwrap_or_default())?;
@@ -253,10 +267,10 @@ pub fn train(config: &TrainConfig, data: &PreparedSet, options: &RunOptions) -> 
         let lr = config.optim.learning_rate_at(state.step, state.total_steps);
         let picks = batch_indices(config.seed, state.step, config.batch_size, data.train.len());
         let samples: Vec<&PreparedSample> = picks.iter().filter_map(|&i| data.train.get(i)).collect();
-        let batch = Batch::new(&samples, &data.layout, &device)?;
+        let shards = replicas.batches(&samples, &data.layout)?;
         let scale = config.distillation_scale_at(state.step, state.total_steps);
         let step_loss = if scale < 1.0 { loss.with_distillation_scale(scale) } else { loss.clone() };
-        let (next, losses) = train_step(model, &mut optim, &batch, &step_loss, lr)?;
+        let (next, losses, _) = replicas.step(model, &mut optim, &shards, &step_loss, lr, false)?;
         model = next;
         state.step += 1;
         writeln!(csv, "{}", csv_row(state.step, lr, &losses)).map_err(|e| Error::io(&csv_path, e))?;

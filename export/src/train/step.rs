@@ -126,7 +126,8 @@ pub struct StepLosses {
 }
 
 impl StepLosses {
-    fn read(terms: &LossTerms) -> Self {
+    /// Reads the terms of `terms` back to the host.
+    pub fn read(terms: &LossTerms) -> Self {
         let host = |t: &Tensor<1>| t.clone().into_scalar::<f32>();
         StepLosses {
             total: host(&terms.total),
@@ -134,6 +135,32 @@ impl StepLosses {
             teacher_seg: terms.teacher_seg.as_ref().map(host),
             feature_kd: terms.feature_kd.as_ref().map(host),
             logit_kd: terms.logit_kd.as_ref().map(host),
+        }
+    }
+
+    /// Every term times `weight` (a shard's share of a data-parallel batch).
+    pub fn scaled(&self, weight: f32) -> Self {
+        StepLosses {
+            total: self.total * weight,
+            student_seg: self.student_seg * weight,
+            teacher_seg: self.teacher_seg.map(|v| v * weight),
+            feature_kd: self.feature_kd.map(|v| v * weight),
+            logit_kd: self.logit_kd.map(|v| v * weight),
+        }
+    }
+
+    /// The term-wise sum (a term absent from both stays absent).
+    pub fn plus(&self, other: &Self) -> Self {
+        let add = |a: Option<f32>, b: Option<f32>| match (a, b) {
+            (None, None) => None,
+            (a, b) => Some(a.unwrap_or(0.0) + b.unwrap_or(0.0)),
+        };
+        StepLosses {
+            total: self.total + other.total,
+            student_seg: self.student_seg + other.student_seg,
+            teacher_seg: add(self.teacher_seg, other.teacher_seg),
+            feature_kd: add(self.feature_kd, other.feature_kd),
+            logit_kd: add(self.logit_kd, other.logit_kd),
         }
     }
 }

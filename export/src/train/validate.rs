@@ -1,5 +1,5 @@
-//! Validation: the student's argmax labels against the ground truth over the whole
-//! validation set, with the SDK's reference [`IouAccumulator`].
+//! Validation: the student's (and the teacher's) argmax labels against the ground truth over
+//! the whole validation set, with the SDK's reference [`IouAccumulator`].
 
 use burn::module::Module;
 use burn::prelude::*;
@@ -10,7 +10,7 @@ use serde::{Deserialize, Serialize};
 use crate::model::Student;
 
 use super::dataset::{PreparedSample, SampleLayout};
-use super::step::Batch;
+use super::step::{Batch, TrainModel};
 
 /// Validation result at one step.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -19,8 +19,11 @@ pub struct ValidationMetrics {
     pub step: usize,
     /// Class names, background first.
     pub classes: Vec<String>,
-    /// Per-class IoU, mIoU over the foreground classes, frames.
+    /// Per-class IoU, mIoU over the foreground classes, frames (the student's).
     pub report: IouReport,
+    /// The same for the teacher (camera + LiDAR), where one trains.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub teacher: Option<IouReport>,
 }
 
 /// Argmax class per cell of logits.
@@ -58,4 +61,29 @@ pub fn evaluate(
         }
     }
     Ok(acc.report())
+}
+
+/// Accumulates the teacher's IoU over `samples` (one frame at a time, in evaluation mode, on
+/// the student's pillar BEV map as in training); `None` without a teacher.
+pub fn evaluate_teacher(
+    model: &TrainModel,
+    samples: &[PreparedSample],
+    layout: &SampleLayout,
+    device: &Device,
+) -> Result<Option<IouReport>> {
+    let Some(teacher) = &model.teacher else {
+        return Ok(None);
+    };
+    let (student, teacher) = (model.student.valid(), teacher.valid());
+    let inner = device.clone().inner();
+    let mut acc = IouAccumulator::new(layout.classes);
+    for s in samples {
+        let batch = Batch::new(&[s], layout, &inner)?;
+        let lidar = student.forward_with_features(batch.point_features, batch.cell_index, 1);
+        let out = teacher.forward(lidar.fpd_input, batch.images, &batch.splat)?;
+        for predicted in argmax_labels(out.decoded.logits)? {
+            acc.add(&predicted, &s.labels, None)?;
+        }
+    }
+    Ok(Some(acc.report()))
 }

@@ -20,7 +20,8 @@
 //! Layouts: features `[C, N]` per batch item with `N = rows * cols` (row-major cells), edge
 //! distances `[E]` per batch item in the canonical grid-edge order of
 //! [`GridGraph`](super::mst::GridGraph). Batch items run in parallel, and so do the channels
-//! inside each item (rayon).
+//! inside each item (rayon), in fixed groups whose sums are added in order: a pass gives the
+//! same bits on every run, however the threads are scheduled.
 
 use std::ops::{Add, AddAssign, Div, Mul, Neg, Sub};
 
@@ -154,6 +155,9 @@ fn ones_pass<T: Real>(tree: &BfsTree, w: &[T]) -> (Vec<T>, Vec<T>) {
     (a1, z)
 }
 
+/// Channels per parallel task of the backward pass (fixed, so that its sums are reproducible).
+const CHANNEL_GROUP: usize = 8;
+
 /// Forward pass for one batch item: `x` is `[channels, N]` (node order), `edge_dist` is `[E]`.
 /// Returns the filtered `[channels, N]`.
 pub fn forward_item<T: Real>(tree: &BfsTree, edge_dist: &[T], x: &[T], channels: usize) -> Vec<T> {
@@ -206,35 +210,37 @@ pub fn backward_item<T: Real>(
         gy: vec![T::ZERO; n],
         ga: vec![T::ZERO; n],
     };
-    let acc = gx
-        .par_chunks_mut(chunk)
-        .zip(x.par_chunks(chunk))
-        .zip(grad_out.par_chunks(chunk))
-        .fold(new_acc, |mut acc, ((gx_c, x_c), g_c)| {
-            let Acc { gw, gz, a, y, gy, ga } = &mut acc;
-            two_pass(tree, &w, x_c, a, y);
-            // out = Y / Z: dY = g / Z, dZ = -g Y / Z².
-            for (k, &v) in tree.order.iter().enumerate() {
-                let g = g_c[v as usize];
-                gy[k] = g / z[k];
-                gz[k] += -(g * y[k]) / (z[k] * z[k]);
+    // Channels are taken in fixed groups, each summed in channel order, and the groups' sums
+    // are added in group order: the result does not depend on how rayon schedules the work
+    // (a fold/reduce over work-stolen splits rounds differently run to run).
+    let groups: Vec<(Vec<T>, Vec<T>)> = gx
+        .par_chunks_mut(chunk * CHANNEL_GROUP)
+        .zip(x.par_chunks(chunk * CHANNEL_GROUP))
+        .zip(grad_out.par_chunks(chunk * CHANNEL_GROUP))
+        .map(|((gx_g, x_g), g_g)| {
+            let mut acc = new_acc();
+            for ((gx_c, x_c), g_c) in gx_g.chunks_mut(chunk).zip(x_g.chunks(chunk)).zip(g_g.chunks(chunk)) {
+                let Acc { gw, gz, a, y, gy, ga } = &mut acc;
+                two_pass(tree, &w, x_c, a, y);
+                // out = Y / Z: dY = g / Z, dZ = -g Y / Z².
+                for (k, &v) in tree.order.iter().enumerate() {
+                    let g = g_c[v as usize];
+                    gy[k] = g / z[k];
+                    gz[k] += -(g * y[k]) / (z[k] * z[k]);
+                }
+                two_pass_adjoint(tree, &w, a, y, gy, ga, gw);
+                for (k, &v) in tree.order.iter().enumerate() {
+                    gx_c[v as usize] = ga[k];
+                }
             }
-            two_pass_adjoint(tree, &w, a, y, gy, ga, gw);
-            for (k, &v) in tree.order.iter().enumerate() {
-                gx_c[v as usize] = ga[k];
-            }
-            acc
+            (acc.gw, acc.gz)
         })
-        .map(|acc| (acc.gw, acc.gz))
-        .reduce(
-            || (vec![T::ZERO; n], vec![T::ZERO; n]),
-            |(mut gw, mut gz), (gw2, gz2)| {
-                gw.iter_mut().zip(gw2).for_each(|(s, v)| *s += v);
-                gz.iter_mut().zip(gz2).for_each(|(s, v)| *s += v);
-                (gw, gz)
-            },
-        );
-    let (mut gw, mut gz) = acc;
+        .collect();
+    let (mut gw, mut gz) = (vec![T::ZERO; n], vec![T::ZERO; n]);
+    for (gw_g, gz_g) in groups {
+        gw.iter_mut().zip(gw_g).for_each(|(s, v)| *s += v);
+        gz.iter_mut().zip(gz_g).for_each(|(s, v)| *s += v);
+    }
 
     // The denominator's adjoint: the same sweeps on the ones map, with dL/dZ as the seed.
     let mut ga = vec![T::ZERO; n];
@@ -408,7 +414,8 @@ mod tests {
     #[test]
     fn gradients_match_central_differences() {
         let mut rng = XorShift::new(33);
-        for (rows, cols, channels) in [(4, 5, 3), (3, 6, 2)] {
+        // 19 channels: three channel groups of the backward, the last one partial.
+        for (rows, cols, channels) in [(4, 5, 3), (3, 6, 2), (3, 4, 19)] {
             let g = GridGraph::new(rows, cols);
             let tree = random_tree(g, &mut rng);
             let (x, d) = random_inputs(g, channels, &mut rng);
@@ -442,6 +449,24 @@ mod tests {
                     assert!(gd[e] != 0.0, "tree edge {e} got no gradient");
                 }
             }
+        }
+    }
+
+    #[test]
+    fn backward_is_the_same_on_every_run() {
+        // Regression: the channel sums were a rayon fold/reduce, whose split depends on work
+        // stealing, so two backward passes of one input differed in the last bits; through the
+        // feature distillation that made a training step irreproducible run to run.
+        let mut rng = XorShift::new(77);
+        let g = GridGraph::new(12, 20);
+        let tree = random_tree(g, &mut rng);
+        let channels = 96;
+        let w: Vec<f32> = (0..g.num_edges()).map(|_| 3.0 * rng.next_f32()).collect();
+        let x: Vec<f32> = (0..channels * g.num_nodes()).map(|_| rng.next_f32() - 0.5).collect();
+        let r: Vec<f32> = (0..x.len()).map(|_| rng.next_f32() - 0.5).collect();
+        let first = backward_item(&tree, &w, &x, &r, channels);
+        for run in 0..20 {
+            assert!(backward_item(&tree, &w, &x, &r, channels) == first, "run {run} differs from the first");
         }
     }
 
