@@ -8,7 +8,7 @@ use clap::Args;
 use lidar2map::{Error, Result};
 use lidar2map_export::data::source::Dataset;
 use lidar2map_export::train::ablation::{run_ablation, AblationPlan, Variant};
-use lidar2map_export::train::{TrainConfig, TrainDevice, TrainDevices};
+use lidar2map_export::train::{TrainConfig, TrainDevices};
 
 /// Arguments of `lidar2map ablate`.
 #[derive(Debug, Args)]
@@ -57,10 +57,7 @@ pub fn run(args: &AblateArgs) -> Result<()> {
             args.steps, args.seeds
         )));
     }
-    let devices = match &args.devices {
-        Some(list) => TrainDevices::parse(list)?,
-        None => TrainDevice::parse(&args.device)?.into(),
-    };
+    let devices = TrainDevices::from_flags(&args.device, args.devices.as_deref())?;
     let mut base = TrainConfig::preset(&args.preset)?;
     if let Some(n) = args.cameras {
         base.teacher.num_cameras = n;

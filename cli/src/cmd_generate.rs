@@ -34,6 +34,10 @@ pub struct Args {
     /// Towns (nuScenes map locations) to spread the scenes over, 1..=4.
     #[arg(long, default_value_t = 2)]
     towns: usize,
+    /// Hold the last town out of training: all its scenes go to validation and no training
+    /// scene visits it (the split names it in `splits.json`'s `held_out_towns`).
+    #[arg(long)]
+    held_out_town: bool,
     /// Moving vehicles per scene besides the ego.
     #[arg(long, default_value_t = 24)]
     traffic: usize,
@@ -93,6 +97,7 @@ pub fn run(args: Args) -> Result<()> {
         scene_duration_s: args.duration,
         image_size: args.image_size,
         towns: args.towns,
+        held_out_town: args.held_out_town,
         traffic: args.traffic,
         pedestrians: args.pedestrians,
         progress: !args.quiet,

@@ -10,8 +10,7 @@ use lidar2map_export::data::source::Dataset;
 use lidar2map_export::train::bench::bench_steps;
 use lidar2map_export::train::summary::summarize;
 use lidar2map_export::train::{
-    prepare_dataset, train, DatasetRecord, Distillation, RunOptions, TrainConfig, TrainDevice, TrainDevices,
-    TRAIN_PRESETS,
+    prepare_dataset, train, DatasetRecord, Distillation, RunOptions, TrainConfig, TrainDevices, TRAIN_PRESETS,
 };
 
 /// Arguments of `lidar2map train`.
@@ -151,10 +150,7 @@ pub fn run(args: &TrainArgs) -> Result<()> {
             "train: --data DIR and --out RUN_DIR are required (or --summary)".into(),
         ));
     };
-    let devices = match &args.devices {
-        Some(list) => TrainDevices::parse(list)?,
-        None => TrainDevice::parse(&args.device)?.into(),
-    };
+    let devices = TrainDevices::from_flags(&args.device, args.devices.as_deref())?;
     let replicas = devices.open()?;
     replicas.shards(config.batch_size)?;
     let mut dataset = Dataset::open(data, args.version.as_deref())?;

@@ -313,3 +313,66 @@ fn bad_options_are_refused_by_name() {
         assert!(err.to_string().contains(field), "{err}");
     }
 }
+
+#[test]
+fn a_held_out_town_is_never_in_the_training_split() {
+    use lidar2map_export::data::synth::generate::split_is_val;
+    // Scene i is in town i % towns; with town 1 of 2 held out, its scenes (odd) are all
+    // validation and the even ones split among themselves (every fifth of them).
+    let val: Vec<usize> = (0..12).filter(|&i| split_is_val(i, 12, 2, Some(1))).collect();
+    assert_eq!(val, vec![1, 3, 5, 7, 8, 9, 11]);
+    assert!((0..4).all(|i| split_is_val(i, 4, 2, Some(1)) == (i % 2 == 1)));
+    assert_eq!(
+        (0..6).map(|i| split_is_val(i, 6, 2, None)).collect::<Vec<_>>(),
+        [false, false, false, false, true, false]
+    );
+
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = GenerateConfig {
+        scenes: 4,
+        towns: 2,
+        held_out_town: true,
+        traffic: 2,
+        pedestrians: 2,
+        ..tiny(dir.path(), 4, 0)
+    };
+    generate(&cfg).unwrap();
+    let read = |f: &str| -> serde_json::Value {
+        serde_json::from_slice(&std::fs::read(dir.path().join(f)).unwrap()).unwrap()
+    };
+    let splits = read("splits.json");
+    let held_out: Vec<&str> =
+        splits["held_out_towns"].as_array().unwrap().iter().map(|v| v.as_str().unwrap()).collect();
+    assert_eq!(held_out.len(), 1, "{splits}");
+    let (logs, scenes) = (read("v1.0-synth/log.json"), read("v1.0-synth/scene.json"));
+    let location_of_log: BTreeMap<&str, &str> = logs
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|l| (l["token"].as_str().unwrap(), l["location"].as_str().unwrap()))
+        .collect();
+    let town_of_scene: BTreeMap<&str, &str> = scenes
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|s| (s["name"].as_str().unwrap(), location_of_log[s["log_token"].as_str().unwrap()]))
+        .collect();
+    let names = |part: &str| -> Vec<String> {
+        splits[part].as_array().unwrap().iter().map(|v| v.as_str().unwrap().to_string()).collect()
+    };
+    let (train, val) = (names("train"), names("val"));
+    assert!(!train.is_empty() && !val.is_empty(), "{splits}");
+    for s in &train {
+        assert_ne!(town_of_scene[s.as_str()], held_out[0], "training scene {s} is in the held-out town");
+    }
+    let in_held_out: Vec<&str> =
+        town_of_scene.iter().filter(|(_, t)| **t == held_out[0]).map(|(s, _)| *s).collect();
+    assert_eq!(in_held_out.len(), 2, "{town_of_scene:?}");
+    assert!(in_held_out.iter().all(|s| val.iter().any(|v| v == s)), "{in_held_out:?} vs {val:?}");
+
+    // One town cannot be held out.
+    let e = generate(&GenerateConfig { towns: 1, held_out_town: true, ..tiny(dir.path(), 4, 0) })
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("held-out town") && e.contains("1 towns"), "{e}");
+}

@@ -94,6 +94,14 @@ impl TrainDevices {
         Self::new(devices)
     }
 
+    /// The devices of the command line: `--devices LIST` when given, else `--device NAME`.
+    pub fn from_flags(device: &str, devices: Option<&str>) -> Result<Self> {
+        match devices {
+            Some(list) => Self::parse(list),
+            None => TrainDevice::parse(device).map(Self::single),
+        }
+    }
+
     /// The devices, the first holding the model and the optimiser.
     pub fn as_slice(&self) -> &[TrainDevice] {
         &self.0

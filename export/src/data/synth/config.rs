@@ -35,6 +35,10 @@ pub struct GenerateConfig {
     pub image_size: (u32, u32),
     /// Towns (map locations), 1..=4; scenes are spread over them in turn.
     pub towns: usize,
+    /// Hold the last town out of training: all its scenes are validation and no training
+    /// scene visits it (a generalisation test); the other towns' scenes split as without it
+    /// (every fifth to validation). Needs 2 or more towns and scenes.
+    pub held_out_town: bool,
     /// Intersections per row and column of each town.
     pub town_grid: (usize, usize),
     /// Moving vehicles per scene besides the ego.
@@ -72,6 +76,7 @@ impl Default for GenerateConfig {
             scene_duration_s: 20.0,
             image_size: (704, 256),
             towns: 2,
+            held_out_town: false,
             town_grid: (5, 5),
             traffic: 24,
             pedestrians: 30,
@@ -94,6 +99,13 @@ impl GenerateConfig {
     pub fn validate(&self) -> Result<()> {
         if !(1..=9999).contains(&self.scenes) {
             return Err(bad(format!("scenes: expected 1..=9999, found {}", self.scenes)));
+        }
+        if self.held_out_town && self.towns.min(self.scenes) < 2 {
+            return Err(bad(format!(
+                "held-out town: needs at least 2 towns and 2 scenes (one to hold out, one to train on), \
+                 found {} towns and {} scenes",
+                self.towns, self.scenes
+            )));
         }
         if self.cameras > 6 {
             return Err(bad(format!("cameras: expected 0..=6, found {}", self.cameras)));

@@ -5,7 +5,8 @@
 //! `<out>/sweeps/LIDAR_TOP/` (the sweeps between keyframes, 20 or 10 Hz as the scene's LiDAR
 //! turns), `<out>/maps/expansion/
 //! <location>.json` (HD maps), `<out>/maps/<token>.png` (basic map rasters) and
-//! `<out>/splits.json` (train / val scene names: every fifth scene is validation).
+//! `<out>/splits.json` (train / val scene names: every fifth scene is validation, and every
+//! scene of a held-out town; `held_out_towns` names it).
 
 use std::collections::BTreeSet;
 use std::path::Path;
@@ -134,11 +135,15 @@ pub fn generate(cfg: &GenerateConfig) -> Result<GenerateReport> {
         }
     }
     tables.write(&root.join(&cfg.version))?;
-    let val: Vec<&String> =
-        names.iter().enumerate().filter(|(i, _)| is_val(*i, names.len())).map(|(_, n)| n).collect();
-    let train: Vec<&String> =
-        names.iter().enumerate().filter(|(i, _)| !is_val(*i, names.len())).map(|(_, n)| n).collect();
-    write_json(&root.join("splits.json"), &serde_json::json!({ "train": train, "val": val }))?;
+    let held_out = cfg.held_out_town.then(|| n_towns - 1);
+    let val_of = |i: usize| split_is_val(i, names.len(), n_towns, held_out);
+    let val: Vec<&String> = names.iter().enumerate().filter(|(i, _)| val_of(*i)).map(|(_, n)| n).collect();
+    let train: Vec<&String> = names.iter().enumerate().filter(|(i, _)| !val_of(*i)).map(|(_, n)| n).collect();
+    let held_out_towns: Vec<&str> = held_out.map(|t| towns[t].town.location.as_str()).into_iter().collect();
+    write_json(
+        &root.join("splits.json"),
+        &serde_json::json!({ "train": train, "val": val, "held_out_towns": held_out_towns }),
+    )?;
     report.scenes = cfg.scenes;
     report.total_s = started.elapsed().as_secs_f64();
     Ok(report)
@@ -150,6 +155,26 @@ pub fn is_val(index: usize, scenes: usize) -> bool {
         return false;
     }
     index % 5 == 4 || (scenes < 5 && index == scenes - 1)
+}
+
+/// The side of scene `index` of `scenes` spread over `towns` in turn (scene `i` in town
+/// `i % towns`): every scene of the `held_out` town is validation; the other towns' scenes,
+/// numbered among themselves, split as [`is_val`].
+pub fn split_is_val(index: usize, scenes: usize, towns: usize, held_out: Option<usize>) -> bool {
+    let towns = towns.max(1);
+    match held_out {
+        Some(t) if towns >= 2 => {
+            if index % towns == t {
+                return true;
+            }
+            let others: Vec<usize> = (0..scenes).filter(|i| i % towns != t).collect();
+            let k = others.iter().position(|&i| i == index).unwrap_or(0);
+            // The held-out town is validation already: the others keep every fifth scene for
+            // an in-town validation, without forcing one when they are fewer than five.
+            others.len() >= 5 && is_val(k, others.len())
+        }
+        _ => is_val(index, scenes),
+    }
 }
 
 #[allow(clippy::too_many_arguments)]
