@@ -95,7 +95,10 @@ fn ablate_runs_every_row_with_every_seed_and_reports_mean_and_std() {
         serde_json::from_str(&std::fs::read_to_string(out.join("ablation.json")).unwrap()).unwrap();
     for k in 0..2 {
         assert_eq!(json2["rows"][k]["miou_per_seed"], json["rows"][k]["miou_per_seed"]);
+        // The training time of the run, not the read-back's.
+        assert_eq!(json2["rows"][k]["seconds_mean"], json["rows"][k]["seconds_mean"]);
     }
+    assert!(json["rows"][1]["seconds_mean"].as_f64().unwrap() > 0.5, "{json}");
 
     // Bad rows are typed errors.
     let (ok, _, stderr) = run(&[&args[..9], &["--variants", "all:9"]].concat());

@@ -32,6 +32,9 @@ use super::parallel::TrainDevices;
 use super::plot::PALETTE;
 use super::run::{train, RunOptions};
 
+/// The file in a run folder with the wall time of the ablation session that trained it.
+const TIMING_FILE: &str = "ablation.timing.json";
+
 /// One row of the ablation: a distillation mode at a BEV-FPD depth.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct Variant {
@@ -160,7 +163,8 @@ pub struct AblationRow {
     pub batch_size: usize,
     /// The student's trainable parameters.
     pub student_params: usize,
-    /// Mean training time per seed, seconds.
+    /// Mean training time per seed, seconds (of the session that trained each run, also when
+    /// a later ablation read it back).
     pub seconds_mean: f64,
     /// The paper's mIoU (fraction) for this row, where it has one.
     pub paper_miou: Option<f64>,
@@ -248,6 +252,12 @@ pub fn run_ablation(plan: &AblationPlan, dataset: &mut Dataset) -> Result<Ablati
                 progress: plan.progress,
                 devices: plan.devices.clone(),
             };
+            // A run trained by an earlier ablation is read back; its training time was recorded.
+            let timing = run_dir.join(TIMING_FILE);
+            let earlier: Option<f64> = std::fs::read(&timing)
+                .ok()
+                .and_then(|b| serde_json::from_slice::<serde_json::Value>(&b).ok())
+                .and_then(|v| v["seconds"].as_f64());
             let outcome = train(&config, &set, &options)?;
             let same = |c: &TrainConfig| serde_json::to_string(c).ok();
             if same(&outcome.config) != same(&config) {
@@ -256,7 +266,16 @@ pub fn run_ablation(plan: &AblationPlan, dataset: &mut Dataset) -> Result<Ablati
                     run_dir.display()
                 )));
             }
-            seconds.push(start.elapsed().as_secs_f64());
+            let took = match earlier {
+                Some(t) if outcome.state.step == plan.steps => t,
+                _ => {
+                    let t = start.elapsed().as_secs_f64();
+                    let json = serde_json::json!({ "seconds": t }).to_string();
+                    crate::onnx::write_atomic(&timing, json.as_bytes())?;
+                    t
+                }
+            };
+            seconds.push(took);
             let last = outcome.state.validations.last().ok_or_else(|| {
                 Error::InvalidArgument("ablate: the dataset has no validation scene".into())
             })?;
