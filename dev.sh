@@ -2,7 +2,7 @@
 # The two commands of the README:
 #   ./dev.sh demo [--out DIR]   the main job, end to end
 #   ./dev.sh test               the whole test suite
-#   ./dev.sh test-wgpu          the training tests on Burn's wgpu backend (opt-in, slow build)
+#   ./dev.sh test-wgpu          only the training tests on Burn's wgpu backend (part of test)
 set -euo pipefail
 cd "$(dirname "$0")"
 cmd=${1:-help}
@@ -20,19 +20,23 @@ case "$cmd" in
     ;;
   test)
     scripts/provision-ort.sh
+    scripts/provision-vulkan.sh
     cargo fmt --all -- --check
-    cargo clippy --release --locked --workspace --all-targets -- -D warnings
-    RUSTDOCFLAGS="-D warnings" cargo doc --release --locked --workspace --no-deps
+    # Lints and docs once, over every line the wgpu backend's code included: both check the
+    # wgpu feature set and share its checked dependencies.
+    cargo clippy --release --locked --workspace --all-targets --features lidar2map-export/wgpu -- -D warnings
+    RUSTDOCFLAGS="-D warnings" cargo doc --release --locked --workspace --no-deps --features lidar2map-export/wgpu
+    # The default build (the demo's, to the letter) and its tests.
     cargo build --release --locked --workspace --all-targets
     cargo test --release --locked --workspace "$@"
+    # Training on the second backend, wgpu over Vulkan (Mesa's lavapipe without a GPU), against
+    # Flex: the wgpu feature set builds Burn a second time beside the default build.
+    cargo test --release --locked --workspace --features lidar2map-export/wgpu --test backend_wgpu
     ;;
   test-wgpu)
-    # Training on a second Burn backend, wgpu over Vulkan (Mesa's lavapipe where there is no
-    # GPU), against Flex. Not part of `test`: the wgpu feature rebuilds Burn (about 35 more
-    # minutes cold on 2 cores), into the same target folder beside the default build.
+    # Only the tests on the wgpu backend (part of `test`).
     scripts/provision-ort.sh
     scripts/provision-vulkan.sh
-    cargo clippy --release --locked --workspace --all-targets --features lidar2map-export/wgpu -- -D warnings
     cargo test --release --locked --workspace --features lidar2map-export/wgpu --test backend_wgpu "$@"
     ;;
   *)

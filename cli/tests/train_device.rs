@@ -49,8 +49,20 @@ fn bench_steps_prints_where_the_time_goes() {
             .find(|l| l.starts_with(phase))
             .unwrap_or_else(|| panic!("no {phase} line: {stdout}"));
         let seconds: f64 = line.split_whitespace().nth(1).unwrap().parse().unwrap();
-        assert!(seconds > 0.0, "{line}");
+        // The data loader assembles the batches ahead: the step's data time is the upload and
+        // may round to 0 on a small world.
+        assert!(if phase == "data" { seconds >= 0.0 } else { seconds > 0.0 }, "{line}");
     }
+    let assembly: f64 = stdout
+        .lines()
+        .find_map(|l| {
+            l.strip_prefix("(the data loader's batch assembly, on its worker thread beside the steps: ")
+        })
+        .and_then(|l| l.strip_suffix(" s/step)"))
+        .unwrap_or_else(|| panic!("no assembly line: {stdout}"))
+        .parse()
+        .unwrap();
+    assert!(assembly >= 0.0, "{stdout}");
     let rate: f64 = stdout
         .lines()
         .find_map(|l| l.strip_suffix(" samples/s"))

@@ -3,10 +3,9 @@
 //! the tree filter's forward and gradients, three training steps, and a checkpoint written on
 //! wgpu resumed on Flex.
 //!
-//! Run with `./dev.sh test-wgpu` (about 6 minutes on 2 cores over lavapipe).
-//!
-//! Built with the crate's `wgpu` feature only (`./dev.sh test` leaves it off: it doubles the cold
-//! build).
+//! Part of `./dev.sh test` (CI), which builds it with the crate's `wgpu` feature after the
+//! default build's tests; `./dev.sh test-wgpu` runs it alone (about 90 s over lavapipe on 2
+//! cores, after the build). Without the feature (the default build) it is empty.
 
 #![cfg(feature = "wgpu")]
 

@@ -2,8 +2,8 @@
 //!
 //! The model of the configuration is built on the device and trained for one warm-up step
 //! (shader compilation and autotuning on CubeCL backends happen there), then for `K` timed
-//! steps. Each step is split into data (batch assembly from the prepared samples and the
-//! upload to the device), forward (both branches and the loss, read back), backward (with
+//! steps. Each step is split into data (the wait for the data loader, which assembles batches
+//! ahead on a worker thread as in training, and the upload to the device), forward (both branches and the loss, read back), backward (with
 //! the per-parameter gradients) and the optimiser's update, the device synchronised between
 //! phases so that an asynchronous backend charges each phase its own work. Nothing is written
 //! to disk.
@@ -13,9 +13,10 @@ use std::time::{Duration, Instant};
 use lidar2map::{Error, Result};
 
 use super::config::TrainConfig;
-use super::dataset::{PreparedSample, PreparedSet};
+use super::dataset::PreparedSet;
+use super::loader::{LoadPlan, Prefetch};
 use super::parallel::TrainDevices;
-use super::run::batch_indices;
+use super::run::PREFETCH_STEPS;
 use super::step::{optimizer, PhaseTimes, TrainModel};
 
 /// The figures of a step benchmark.
@@ -29,8 +30,12 @@ pub struct BenchReport {
     pub batch_size: usize,
     /// The warm-up step, whole.
     pub warm_up: Duration,
-    /// Batch assembly and upload, summed over the timed steps.
+    /// The training thread's data time, summed over the timed steps: waiting for the data
+    /// loader's batch and uploading it.
     pub data: Duration,
+    /// The data loader's host work (batch assembly), summed over the timed steps; overlapped
+    /// with training, so not part of [`Self::total`].
+    pub assembly: Duration,
     /// Forward, backward and optimiser, summed over the timed steps.
     pub phases: PhaseTimes,
     /// The student's segmentation loss of every timed step (to compare backends).
@@ -69,10 +74,12 @@ impl BenchReport {
             out.push_str(&format!("{name:<10} {:>10.4} {:>6.1} %\n", per_step(d), share(d)));
         }
         out.push_str(&format!(
-            "{:<10} {:>10.4} {:>6.1} %\n{:.2} samples/s",
+            "{:<10} {:>10.4} {:>6.1} %\n(the data loader's batch assembly, on its worker thread \
+             beside the steps: {:.4} s/step)\n{:.2} samples/s",
             "total",
             per_step(self.total()),
             100.0,
+            per_step(self.assembly),
             self.samples_per_second()
         ));
         out
@@ -105,27 +112,41 @@ pub fn bench_steps(
         batch_size: config.batch_size,
         warm_up: Duration::ZERO,
         data: Duration::ZERO,
+        assembly: Duration::ZERO,
         phases: PhaseTimes::default(),
         losses: Vec::with_capacity(steps),
     };
-    for step in 0..=steps {
-        let start = Instant::now();
-        let picks = batch_indices(config.seed, step, config.batch_size, data.train.len());
-        let samples: Vec<&PreparedSample> = picks.iter().filter_map(|&i| data.train.get(i)).collect();
-        let shards = replicas.batches(&samples, &data.layout)?;
-        replicas.sync()?;
-        let data_time = start.elapsed();
-        let (next, losses, times) = replicas.step(model, &mut optim, &shards, &loss, lr, true)?;
-        model = next;
-        if step == 0 {
-            report.warm_up = start.elapsed();
-            continue;
+    let shards = replicas.shards(config.batch_size)?;
+    let plan = LoadPlan {
+        frames: &data.train,
+        layout: &data.layout,
+        seed: config.seed,
+        batch_size: config.batch_size,
+        steps: 0..steps + 1,
+        shards: &shards,
+    };
+    std::thread::scope(|scope| -> Result<()> {
+        let mut loader = Prefetch::spawn(scope, plan, PREFETCH_STEPS);
+        for step in 0..=steps {
+            let start = Instant::now();
+            let (host, _) = loader.next_step()?;
+            let batches = replicas.upload(host.shards)?;
+            replicas.sync()?;
+            let data_time = start.elapsed();
+            let (next, losses, times) = replicas.step(model, &mut optim, &batches, &loss, lr, true)?;
+            model = next;
+            if step == 0 {
+                report.warm_up = start.elapsed();
+                continue;
+            }
+            report.data += data_time;
+            report.assembly += host.assembly;
+            report.phases.forward += times.forward;
+            report.phases.backward += times.backward;
+            report.phases.optimiser += times.optimiser;
+            report.losses.push(losses.student_seg);
         }
-        report.data += data_time;
-        report.phases.forward += times.forward;
-        report.phases.backward += times.backward;
-        report.phases.optimiser += times.optimiser;
-        report.losses.push(losses.student_seg);
-    }
+        Ok(())
+    })?;
     Ok(report)
 }

@@ -115,21 +115,6 @@ impl SampleLayout {
             None => Ok(()),
         }
     }
-
-    /// The sample's camera frustum index on `device`.
-    pub fn splat_index(&self, s: &PreparedSample, device: &burn::tensor::Device) -> SplatIndex {
-        let as_i64: Vec<i64> = s.splat_cells.iter().map(|&c| c as i64).collect();
-        let n = as_i64.len();
-        SplatIndex {
-            num_cameras: self.cameras,
-            depth_bins: self.depth_bins,
-            feature_size: self.feature_size,
-            rows: self.rows,
-            cols: self.cols,
-            cell_of_point: s.splat_cells.clone(),
-            index: burn::tensor::Tensor::from_data(burn::tensor::TensorData::new(as_i64, [n]), device),
-        }
-    }
 }
 
 /// Training and validation samples of a dataset.

@@ -4,6 +4,7 @@
 //!   budget) and its presets;
 //! - [`dataset`]: keyframes prepared once (sweeps accumulated and pillarized, labels, camera
 //!   images and frustum cells) and cached on disk;
+//! - [`loader`]: batches assembled on the host ahead of the step by a worker thread;
 //! - [`step`]: the trained modules, batches and one optimisation step;
 //! - [`validate`]: mIoU with the SDK's reference accumulator;
 //! - [`checkpoint`]: model, optimiser and loop state on disk, resume;
@@ -21,6 +22,7 @@ pub mod checkpoint;
 pub mod config;
 pub mod dataset;
 pub mod device;
+pub mod loader;
 pub mod parallel;
 pub mod plot;
 pub mod run;

@@ -36,6 +36,7 @@ use crate::distill::losses::DistillLoss;
 
 use super::dataset::{PreparedSample, SampleLayout};
 use super::device::TrainDevice;
+use super::loader::HostBatch;
 use super::step::{forward_loss, timed_train_step, Batch, PhaseTimes, StepLosses, TrainModel};
 
 /// The devices a run trains on: one, or several of one backend for data-parallel training.
@@ -185,11 +186,24 @@ impl Replicas {
 
     /// The batch of `samples` split into one shard per device, each on its device.
     pub fn batches(&self, samples: &[&PreparedSample], layout: &SampleLayout) -> Result<Vec<Batch>> {
-        self.shards(samples.len())?
+        let host = self
+            .shards(samples.len())?
             .into_iter()
-            .zip(&self.devices)
-            .map(|(range, device)| Batch::new(&samples[range], layout, device))
-            .collect()
+            .map(|range| HostBatch::assemble(&samples[range], layout))
+            .collect::<Result<Vec<_>>>()?;
+        self.upload(host)
+    }
+
+    /// Host batches (one per shard, in device order) uploaded each to its device.
+    pub fn upload(&self, shards: Vec<HostBatch>) -> Result<Vec<Batch>> {
+        if shards.len() != self.devices.len() {
+            return Err(Error::InvalidArgument(format!(
+                "data-parallel upload: {} shards for {} devices",
+                shards.len(),
+                self.devices.len()
+            )));
+        }
+        Ok(shards.into_iter().zip(&self.devices).map(|(host, device)| host.upload(device)).collect())
     }
 
     /// Synchronises every device.

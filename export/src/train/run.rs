@@ -15,7 +15,8 @@ use crate::model::init::SplitMix64;
 
 use super::checkpoint::{latest_checkpoint, load_checkpoint, save_checkpoint, LoopState, CONFIG_FILE};
 use super::config::TrainConfig;
-use super::dataset::{PreparedSample, PreparedSet};
+use super::dataset::PreparedSet;
+use super::loader::{LoadPlan, Prefetch};
 use super::parallel::TrainDevices;
 use super::plot::{smooth, write_plot, Series, PALETTE};
 use super::step::{optimizer, StepLosses, TrainModel};
@@ -69,6 +70,9 @@ impl std::fmt::Debug for RunOutcome {
 pub fn train_device() -> Device {
     Device::flex().autodiff()
 }
+
+/// How many steps the data loader assembles ahead of the one training.
+pub const PREFETCH_STEPS: usize = 2;
 
 /// Indices of the training frames of step `step`: each epoch is a permutation seeded by
 /// `seed` and the epoch number, walked `batch` frames at a time.
@@ -228,7 +232,7 @@ pub fn train(config: &TrainConfig, data: &PreparedSet, options: &RunOptions) -> 
         return Err(Error::InvalidArgument("training: no training frame".into()));
     }
     let resumed = if options.resume { latest_checkpoint(run_dir)? } else { None };
-    let (config, mut model, mut optim, mut state) = match resumed {
+    let (config, model, mut optim, mut state) = match resumed {
         Some(dir) => {
             let c = load_checkpoint(&dir, &device)?;
             (c.config, c.model, c.optim, c.state)
@@ -248,7 +252,7 @@ pub fn train(config: &TrainConfig, data: &PreparedSet, options: &RunOptions) -> 
     if let Some(steps) = options.steps {
         state.total_steps = steps;
     }
-    replicas.shards(config.batch_size)?;
+    let shards = replicas.shards(config.batch_size)?;
     config.save_checked(&run_dir.join(CONFIG_FILE))?;
     let csv_path = run_dir.join("losses.csv");
     write_csv(&csv_path, &read_csv(&csv_path, Some(state.step)).unwrap_or_default())?;
@@ -263,36 +267,49 @@ pub fn train(config: &TrainConfig, data: &PreparedSet, options: &RunOptions) -> 
     );
     bar.set_position(state.step as u64);
     let mut checkpoint = None;
-    while state.step < state.total_steps {
-        let lr = config.optim.learning_rate_at(state.step, state.total_steps);
-        let picks = batch_indices(config.seed, state.step, config.batch_size, data.train.len());
-        let samples: Vec<&PreparedSample> = picks.iter().filter_map(|&i| data.train.get(i)).collect();
-        let shards = replicas.batches(&samples, &data.layout)?;
-        let scale = config.distillation_scale_at(state.step, state.total_steps);
-        let step_loss = if scale < 1.0 { loss.with_distillation_scale(scale) } else { loss.clone() };
-        let (next, losses, _) = replicas.step(model, &mut optim, &shards, &step_loss, lr, false)?;
-        model = next;
-        state.step += 1;
-        writeln!(csv, "{}", csv_row(state.step, lr, &losses)).map_err(|e| Error::io(&csv_path, e))?;
-        let last_miou = state
-            .validations
-            .last()
-            .map(|v| format!(" val mIoU {:.1}", 100.0 * v.report.miou))
-            .unwrap_or_default();
-        bar.set_message(format!(
-            "loss {:.3} (student {:.3}) lr {lr:.0e}{last_miou}",
-            losses.total, losses.student_seg
-        ));
-        bar.inc(1);
-        let stop = options.stop_after.is_some_and(|s| state.step >= s);
-        if state.step % config.val_every == 0 || state.step == state.total_steps || stop {
-            checkpoint =
-                Some(validate_and_save(run_dir, &config, &model, &optim, &mut state, data, &device)?);
+    let plan = LoadPlan {
+        frames: &data.train,
+        layout: &data.layout,
+        seed: config.seed,
+        batch_size: config.batch_size,
+        steps: state.step..state.total_steps,
+        shards: &shards,
+    };
+    // The worker assembles the coming steps' batches while this thread trains.
+    let model = std::thread::scope(|scope| -> Result<TrainModel> {
+        let mut loader = Prefetch::spawn(scope, plan, PREFETCH_STEPS);
+        let mut model = model;
+        while state.step < state.total_steps {
+            let lr = config.optim.learning_rate_at(state.step, state.total_steps);
+            let (host, _) = loader.next_step()?;
+            let batches = replicas.upload(host.shards)?;
+            let scale = config.distillation_scale_at(state.step, state.total_steps);
+            let step_loss = if scale < 1.0 { loss.with_distillation_scale(scale) } else { loss.clone() };
+            let (next, losses, _) = replicas.step(model, &mut optim, &batches, &step_loss, lr, false)?;
+            model = next;
+            state.step += 1;
+            writeln!(csv, "{}", csv_row(state.step, lr, &losses)).map_err(|e| Error::io(&csv_path, e))?;
+            let last_miou = state
+                .validations
+                .last()
+                .map(|v| format!(" val mIoU {:.1}", 100.0 * v.report.miou))
+                .unwrap_or_default();
+            bar.set_message(format!(
+                "loss {:.3} (student {:.3}) lr {lr:.0e}{last_miou}",
+                losses.total, losses.student_seg
+            ));
+            bar.inc(1);
+            let stop = options.stop_after.is_some_and(|s| state.step >= s);
+            if state.step % config.val_every == 0 || state.step == state.total_steps || stop {
+                checkpoint =
+                    Some(validate_and_save(run_dir, &config, &model, &optim, &mut state, data, &device)?);
+            }
+            if stop {
+                break;
+            }
         }
-        if stop {
-            break;
-        }
-    }
+        Ok(model)
+    })?;
     bar.finish_and_clear();
     let checkpoint = match checkpoint {
         Some(c) => c,

@@ -6,7 +6,6 @@ use std::time::{Duration, Instant};
 use burn::module::Module;
 use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
 use burn::prelude::*;
-use burn::tensor::DType;
 use lidar2map::{Error, Result};
 
 use crate::distill::losses::{BranchOutput, DistillLoss, LossTerms};
@@ -17,6 +16,7 @@ use crate::teacher::{SplatIndex, Teacher};
 
 use super::config::TrainConfig;
 use super::dataset::{PreparedSample, SampleLayout};
+use super::loader::HostBatch;
 
 /// Everything that trains: the student and, unless the baseline, the teacher.
 #[derive(Module, Debug)]
@@ -70,43 +70,10 @@ pub struct Batch {
 }
 
 impl Batch {
-    /// Stacks `samples` (checked against `layout`) on `device`. Images are scaled to
-    /// `(v / 255 - 0.5) / 0.25`.
+    /// Stacks `samples` (checked against `layout`) on `device`: [`HostBatch::assemble`] then
+    /// [`HostBatch::upload`]. Images are scaled to `(v / 255 - 0.5) / 0.25`.
     pub fn new(samples: &[&PreparedSample], layout: &SampleLayout, device: &Device) -> Result<Self> {
-        if samples.is_empty() {
-            return Err(Error::InvalidArgument("batch: no sample".into()));
-        }
-        let cells = layout.rows * layout.cols;
-        let (mut features, mut index, mut labels, mut images) =
-            (Vec::new(), Vec::new(), Vec::new(), Vec::new());
-        for (b, s) in samples.iter().enumerate() {
-            layout.check(s)?;
-            features.extend_from_slice(&s.point_features);
-            index.extend(s.cell_index.iter().map(|&c| c + (b * cells) as i64));
-            labels.extend(s.labels.iter().map(|&l| l as i64));
-            images.extend(s.images.iter().map(|&v| (v as f32 / 255.0 - 0.5) / 0.25));
-        }
-        let n = index.len();
-        let b = samples.len();
-        let [h, w] = layout.image_size;
-        let images = (layout.cameras > 0)
-            .then(|| Tensor::<5>::from_data(TensorData::new(images, [b, layout.cameras, 3, h, w]), device));
-        let splat = if layout.cameras > 0 {
-            samples.iter().map(|s| layout.splat_index(s, device)).collect()
-        } else {
-            Vec::new()
-        };
-        Ok(Batch {
-            size: b,
-            point_features: Tensor::from_data(TensorData::new(features, [n, 15]), device),
-            cell_index: Tensor::from_data(TensorData::new(index, [n, 1]), (device, DType::I64)),
-            labels: Tensor::from_data(
-                TensorData::new(labels, [b, layout.rows, layout.cols]),
-                (device, DType::I64),
-            ),
-            images,
-            splat,
-        })
+        HostBatch::assemble(samples, layout).map(|host| host.upload(device))
     }
 }
 
