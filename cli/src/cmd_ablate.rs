@@ -40,6 +40,11 @@ pub struct AblateArgs {
     /// Camera count override for the teacher (0..=6).
     #[arg(long)]
     pub cameras: Option<usize>,
+    /// The distillation rows (feature_kd, logit_kd, all) distil from the teacher of this
+    /// earlier run, frozen (see `lidar2map train --teacher-from`); the other rows are as
+    /// without it.
+    #[arg(long, value_name = "RUN")]
+    pub teacher_from: Option<PathBuf>,
     /// Backend and device to train on: flex, wgpu[:N|:cpu], cuda[:N] or rocm[:N].
     #[arg(long, default_value = "flex")]
     pub device: String,
@@ -75,6 +80,11 @@ pub fn run(args: &AblateArgs) -> Result<()> {
         out: args.out.clone(),
         devices,
         progress: true,
+        frozen_teacher: args
+            .teacher_from
+            .as_deref()
+            .map(crate::cmd_train::frozen_teacher_path)
+            .transpose()?,
     };
     let report = run_ablation(&plan, &mut dataset)?;
     print!("{}", report.markdown());

@@ -38,6 +38,11 @@ pub struct TrainArgs {
     /// BEV-FPD layer count override (1..=6).
     #[arg(long)]
     pub fpd_layers: Option<usize>,
+    /// Distil from the teacher of an earlier run (its folder or a checkpoint folder), frozen,
+    /// instead of training a teacher with the student (a controlled experiment, not the
+    /// paper's online method). Needs a KD mode: feature_kd, logit_kd or all.
+    #[arg(long, value_name = "RUN")]
+    pub teacher_from: Option<PathBuf>,
     /// Run folder (config, losses.csv, loss.png, miou.png, metrics.json, checkpoints/).
     #[arg(long)]
     pub out: Option<PathBuf>,
@@ -107,8 +112,23 @@ pub fn resolve_config(args: &TrainArgs) -> Result<TrainConfig> {
     if let Some(n) = args.batch {
         config.batch_size = n;
     }
+    if let Some(run) = &args.teacher_from {
+        config.frozen_teacher = Some(frozen_teacher_path(run)?);
+    }
     config.validate()?;
     Ok(config)
+}
+
+/// `--teacher-from RUN` as an absolute path, so that the configuration saved in the run folder
+/// names it from anywhere.
+pub fn frozen_teacher_path(run: &std::path::Path) -> Result<String> {
+    let path = run.canonicalize().map_err(|e| {
+        Error::InvalidArgument(format!(
+            "--teacher-from {}: no run folder there ({e}); name the folder of a run that trained a teacher",
+            run.display()
+        ))
+    })?;
+    Ok(path.to_string_lossy().into_owned())
 }
 
 fn print_summary(config: &TrainConfig) -> Result<()> {

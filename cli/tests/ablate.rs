@@ -96,7 +96,12 @@ fn ablate_runs_every_row_with_every_seed_and_reports_mean_and_std() {
     for k in 0..2 {
         assert_eq!(json2["rows"][k]["miou_per_seed"], json["rows"][k]["miou_per_seed"]);
         // The training time of the run, not the read-back's.
-        assert_eq!(json2["rows"][k]["seconds_mean"], json["rows"][k]["seconds_mean"]);
+        // (serde_json parses floats to within an ulp, not exactly: compare to 1e-12.)
+        let (a, b) = (
+            json2["rows"][k]["seconds_mean"].as_f64().unwrap(),
+            json["rows"][k]["seconds_mean"].as_f64().unwrap(),
+        );
+        assert!((a - b).abs() <= 1e-12 * b.abs(), "{a} vs {b}");
     }
     assert!(json["rows"][1]["seconds_mean"].as_f64().unwrap() > 0.5, "{json}");
 

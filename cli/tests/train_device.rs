@@ -1,5 +1,5 @@
-//! `lidar2map train --device`, `--devices` and `--bench-steps` as a user runs them, on the real Argoverse 2
-//! log in `../shared/data` (LiDAR-only: `--cameras 0`).
+//! `lidar2map train --device`, `--devices`, `--bench-steps` and `--teacher-from` as a user runs
+//! them, on the real Argoverse 2 log in `../shared/data` (LiDAR-only: `--cameras 0`).
 
 mod common;
 
@@ -87,4 +87,16 @@ fn devices_train_data_parallel_and_refuse_mixed_backends() {
     let (stdout, stderr) = text(&out);
     assert!(out.status.success(), "{stdout}\n{stderr}");
     assert!(stdout.contains("1 timed steps of batch 4 on flex,flex"), "{stdout}");
+}
+
+#[test]
+fn teacher_from_names_what_it_cannot_use() {
+    let e = fails(&["--teacher-from", "/nonexistent/teacher-run"]);
+    assert!(e.contains("/nonexistent/teacher-run"), "{e}");
+    let not_a_run = shared_dir().join("data/av2-7fab2350");
+    let not_a_run = not_a_run.to_str().unwrap();
+    let e = fails(&["--distillation", "baseline", "--teacher-from", not_a_run]);
+    assert!(e.contains("feature_kd, logit_kd or all with a frozen teacher"), "{e}");
+    let e = fails(&["--distillation", "all", "--teacher-from", not_a_run]);
+    assert!(e.contains("av2-7fab2350") && e.contains("no checkpoint"), "{e}");
 }

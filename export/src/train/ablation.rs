@@ -185,6 +185,9 @@ pub struct Ablation {
     pub classes: Vec<String>,
     /// The rows, in the order asked for.
     pub rows: Vec<AblationRow>,
+    /// The frozen teacher the distillation rows learnt from, where one was given.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub frozen_teacher: Option<String>,
 }
 
 /// What to run.
@@ -206,6 +209,8 @@ pub struct AblationPlan {
     pub devices: TrainDevices,
     /// Show progress bars.
     pub progress: bool,
+    /// A frozen teacher for the distillation rows ([`TrainConfig::frozen_teacher`]).
+    pub frozen_teacher: Option<String>,
 }
 
 /// Runs every row of `plan` with every seed on `dataset`, writing the reports after each run.
@@ -228,11 +233,15 @@ pub fn run_ablation(plan: &AblationPlan, dataset: &mut Dataset) -> Result<Ablati
         val_frames: 0,
         classes: plan.base.student.classes.iter().skip(1).cloned().collect(),
         rows: Vec::new(),
+        frozen_teacher: plan.frozen_teacher.clone(),
     };
     for variant in &plan.variants {
         let mut config = plan.base.clone();
         config.distillation = variant.mode;
         config.student.fpd_layers = variant.fpd_layers;
+        if matches!(variant.mode, Distillation::FeatureKd | Distillation::LogitKd | Distillation::All) {
+            config.frozen_teacher = plan.frozen_teacher.clone();
+        }
         config.steps = plan.steps;
         config.epochs = None;
         config.val_every = plan.steps;
@@ -331,6 +340,16 @@ impl Ablation {
              numbers are nuScenes (Tab. 6 at 4 FPD layers, Tab. 7).\n\n| variant | FPD layers | ",
             self.preset, self.dataset, self.val_frames, self.seeds
         );
+        if let Some(teacher) = &self.frozen_teacher {
+            let at = t.rfind("\n\n| variant").unwrap_or(t.len());
+            t.insert_str(
+                at,
+                &format!(
+                    " The distillation rows learnt from a frozen teacher trained before them ({teacher}), \
+                     not online as in the paper; their teacher mIoU is that teacher's."
+                ),
+            );
+        }
         for c in &self.classes {
             let _ = write!(t, "{c} | ");
         }
@@ -513,6 +532,7 @@ mod tests {
                 row("baseline", &[0.40, 0.42, 0.44], None, Some(0.522)),
                 row("all", &[0.50, 0.52, 0.54], Some(0.62), Some(0.543)),
             ],
+            frozen_teacher: None,
         };
         let json: serde_json::Value = serde_json::to_value(&a).unwrap();
         let r = &json["rows"][1];

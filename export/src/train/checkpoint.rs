@@ -85,6 +85,19 @@ pub fn latest_checkpoint(run_dir: &Path) -> Result<Option<PathBuf>> {
     Ok(Some(dir))
 }
 
+/// The checkpoint folder `run_or_checkpoint` names: itself, or a run folder's newest.
+pub fn resolve_checkpoint(run_or_checkpoint: &Path) -> Result<PathBuf> {
+    if run_or_checkpoint.join(STATE_FILE).is_file() {
+        return Ok(run_or_checkpoint.to_path_buf());
+    }
+    latest_checkpoint(run_or_checkpoint)?.ok_or_else(|| {
+        Error::InvalidArgument(format!(
+            "run {}: no checkpoint (checkpoints/latest missing)",
+            run_or_checkpoint.display()
+        ))
+    })
+}
+
 /// A checkpoint read back.
 pub struct Checkpoint {
     /// Its configuration.
@@ -133,16 +146,7 @@ pub fn load_checkpoint(dir: &Path, device: &Device) -> Result<Checkpoint> {
 /// The student of a run's newest checkpoint (or of a checkpoint folder) on the CPU, with its
 /// configuration: what `lidar2map export --run` exports.
 pub fn load_student(run_or_checkpoint: &Path) -> Result<(TrainConfig, crate::model::Student, String)> {
-    let dir = if run_or_checkpoint.join(STATE_FILE).is_file() {
-        run_or_checkpoint.to_path_buf()
-    } else {
-        latest_checkpoint(run_or_checkpoint)?.ok_or_else(|| {
-            Error::InvalidArgument(format!(
-                "run {}: no checkpoint (checkpoints/latest missing)",
-                run_or_checkpoint.display()
-            ))
-        })?
-    };
+    let dir = resolve_checkpoint(run_or_checkpoint)?;
     let ckpt = load_checkpoint(&dir, &Device::flex())?;
     let id = format!("{}@step{}", dir.display(), ckpt.state.step);
     Ok((ckpt.config, ckpt.model.student, id))

@@ -138,6 +138,12 @@ pub struct TrainConfig {
     /// Fraction of scenes held out for validation when the dataset has no `splits.json`.
     #[config(default = 0.2)]
     pub val_fraction: f64,
+    /// A teacher trained in an earlier run, frozen (`train --teacher-from RUN`): the run
+    /// folder (its newest checkpoint) or a checkpoint folder. The student then distils from
+    /// that teacher, which is not trained further; without it (the paper's method) the teacher
+    /// trains with the student. See [`super::step::FrozenTeacher`].
+    #[config(default = "None")]
+    pub frozen_teacher: Option<String>,
 }
 
 /// Names accepted by [`TrainConfig::preset`]: the student presets' names
@@ -289,6 +295,10 @@ impl TrainConfig {
         if !ld {
             loss.logit_kd_weight = 0.0;
         }
+        if self.frozen_teacher.is_some() {
+            // A frozen teacher does not train: its loss is reported, not minimised.
+            loss.teacher_seg_weight = 0.0;
+        }
         loss
     }
 
@@ -360,6 +370,18 @@ impl TrainConfig {
         }
         if self.batch_size == 0 {
             return bad("batch_size", ">= 1", "0".into());
+        }
+        if self.frozen_teacher.is_some()
+            && !matches!(
+                self.distillation,
+                Distillation::FeatureKd | Distillation::LogitKd | Distillation::All
+            )
+        {
+            return bad(
+                "distillation",
+                "feature_kd, logit_kd or all with a frozen teacher (nothing else uses one)",
+                self.distillation.name().into(),
+            );
         }
         if self.epochs.is_none() && self.steps == 0 {
             return bad("steps", ">= 1 (or set epochs)", "0".into());

@@ -27,7 +27,6 @@
 use std::fmt;
 use std::time::{Duration, Instant};
 
-use burn::module::Module;
 use burn::optim::{GradientsAccumulator, GradientsParams, ModuleOptimizer};
 use burn::prelude::*;
 use lidar2map::{Error, Result};
@@ -241,7 +240,7 @@ impl Replicas {
                 .zip(&self.devices)
                 .enumerate()
                 .map(|(i, (batch, device))| {
-                    let replica = if i == 0 { model.clone() } else { model.clone().fork(device) };
+                    let replica = if i == 0 { model.clone() } else { model.clone().replica_on(device) };
                     let weight = batch.size as f64 / frames as f64;
                     scope.spawn(move || -> Result<(GradientsParams, StepLosses, Duration)> {
                         let start = Instant::now();

@@ -1,6 +1,7 @@
 //! One optimisation step: the trained modules, a batch on the device, forward of the student
 //! (and teacher), the distillation loss, backward and the Adam update.
 
+use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
 use burn::module::Module;
@@ -23,22 +24,143 @@ use super::loader::HostBatch;
 pub struct TrainModel {
     /// The LiDAR-only student (exported to ONNX).
     pub student: Student,
-    /// The camera + LiDAR teacher (training only).
+    /// The camera + LiDAR teacher trained with the student (training only; none with a
+    /// frozen teacher).
     pub teacher: Option<Teacher<Fpd>>,
+    /// A teacher from an earlier run that does not train ([`TrainConfig::frozen_teacher`]):
+    /// not in the checkpoints (reloaded from its run), not moved by `fork`.
+    #[module(skip)]
+    pub frozen_teacher: Option<FrozenTeacher>,
 }
 
 impl TrainModel {
     /// Builds the modules of `config` on `device`, initialised deterministically from the
-    /// config's seed.
+    /// config's seed (a frozen teacher is loaded from its run).
     pub fn init(config: &TrainConfig, device: &Device) -> Result<Self> {
         config.validate()?;
         let student = config.student.init(device)?;
-        let teacher = if config.distillation.has_teacher() {
+        let frozen_teacher = match &config.frozen_teacher {
+            Some(source) => Some(FrozenTeacher::load(Path::new(source), config, device)?),
+            None => None,
+        };
+        let teacher = if config.distillation.has_teacher() && frozen_teacher.is_none() {
             Some(config.teacher.init(config.teacher_decoder().init(device), device)?)
         } else {
             None
         };
-        Ok(reinit_deterministic(TrainModel { student, teacher }, config.seed))
+        Ok(reinit_deterministic(TrainModel { student, teacher, frozen_teacher: None }, config.seed)
+            .with_frozen_teacher(frozen_teacher))
+    }
+
+    fn with_frozen_teacher(mut self, frozen: Option<FrozenTeacher>) -> Self {
+        self.frozen_teacher = frozen;
+        self
+    }
+
+    /// [`Module::fork`] to `device`, the frozen teacher (which `fork` leaves where it is)
+    /// moved too: a data-parallel replica.
+    pub fn replica_on(self, device: &Device) -> Self {
+        let inner = device.clone().inner();
+        let frozen = self.frozen_teacher.clone().map(|f| FrozenTeacher {
+            source: f.source,
+            lidar: f.lidar.to_device(&inner),
+            teacher: f.teacher.to_device(&inner),
+        });
+        self.fork(device).with_frozen_teacher(frozen)
+    }
+
+    /// The teacher the student learns from and the LiDAR branch whose pillar BEV it reads:
+    /// the trained teacher on this student, or the frozen one on its own run's student.
+    pub fn teacher_branch(&self) -> Option<(&Student, &Teacher<Fpd>)> {
+        match (&self.frozen_teacher, &self.teacher) {
+            (Some(f), _) => Some((&f.lidar, &f.teacher)),
+            (None, Some(t)) => Some((&self.student, t)),
+            (None, None) => None,
+        }
+    }
+}
+
+/// A teacher trained in an earlier run, frozen, for the controlled experiment of distilling
+/// from a teacher that is already ahead (the paper trains teacher and student together, online;
+/// this is not its method). The teacher reads the pillar BEV map of the student it was trained
+/// with, so that run's student comes along, frozen too, as the teacher's LiDAR branch: the
+/// trained student's pillar BEV changes as it trains and is not what the teacher learnt on.
+#[derive(Clone, Debug)]
+pub struct FrozenTeacher {
+    /// The checkpoint folder it was loaded from.
+    pub source: PathBuf,
+    /// The LiDAR branch (its run's student), on the device's inner backend (no autodiff).
+    pub lidar: Student,
+    /// The teacher, on the device's inner backend.
+    pub teacher: Teacher<Fpd>,
+}
+
+impl FrozenTeacher {
+    /// Loads the teacher of the run (newest checkpoint) or checkpoint folder `source` for a
+    /// run of `config`: its grid, classes and camera inputs must be `config`'s.
+    pub fn load(source: &Path, config: &TrainConfig, device: &Device) -> Result<Self> {
+        let dir = super::checkpoint::resolve_checkpoint(source)?;
+        let their = super::checkpoint::checkpoint_config(&dir)?;
+        let what = |field: &str, expected: String, found: String| {
+            Err(Error::InvalidArgument(format!(
+                "frozen teacher {}: {field} {found} differs from this run's {expected}",
+                dir.display()
+            )))
+        };
+        if their.frozen_teacher.is_some() {
+            return what("frozen_teacher", "none".into(), "a frozen teacher of its own".into());
+        }
+        if !their.distillation.has_teacher() {
+            return what(
+                "distillation",
+                "a mode that trains a teacher".into(),
+                their.distillation.name().into(),
+            );
+        }
+        if their.student.grid != config.student.grid {
+            return what("grid", format!("{:?}", config.student.grid), format!("{:?}", their.student.grid));
+        }
+        if their.student.classes != config.student.classes {
+            return what(
+                "classes",
+                format!("{:?}", config.student.classes),
+                format!("{:?}", their.student.classes),
+            );
+        }
+        let (ours, theirs) = (SampleLayout::of(config)?, SampleLayout::of(&their)?);
+        if ours != theirs {
+            return what(
+                "sample layout (cameras, image and frustum)",
+                format!("{ours:?}"),
+                format!("{theirs:?}"),
+            );
+        }
+        let model = super::checkpoint::load_checkpoint(&dir, device)?.model;
+        let teacher = model.teacher.ok_or_else(|| {
+            Error::InvalidArgument(format!(
+                "frozen teacher {}: its checkpoint holds no teacher",
+                dir.display()
+            ))
+        })?;
+        Ok(FrozenTeacher { source: dir, lidar: model.student.valid(), teacher: teacher.valid() })
+    }
+
+    /// The teacher's logits and feature-distillation levels for `batch`, in evaluation mode
+    /// (batch norm on its running statistics, which stay as trained) and without autodiff: the
+    /// outputs are constants of the student's graph.
+    pub fn forward(&self, batch: &Batch) -> Result<BranchOutput> {
+        let lidar = self.lidar.forward_with_features(
+            batch.point_features.clone().inner(),
+            batch.cell_index.clone().inner(),
+            batch.size,
+        );
+        let splat: Vec<SplatIndex> =
+            batch.splat.iter().map(|s| SplatIndex { index: s.index.clone().inner(), ..s.clone() }).collect();
+        let out = self.teacher.forward(lidar.fpd_input, batch.images.clone().map(Tensor::inner), &splat)?;
+        Ok(BranchOutput {
+            logits: out.decoded.logits.autodiff(),
+            levels: out.decoded.levels.into_iter().map(Tensor::autodiff).collect(),
+        })
     }
 }
 
@@ -148,12 +270,13 @@ pub fn forward_loss(model: &TrainModel, batch: &Batch, loss: &DistillLoss) -> Re
     let kd_level = student_levels.len().saturating_sub(1).min(4);
     let kd_size = student_levels.get(kd_level).map(|t| [t.dims()[2], t.dims()[3]]).unwrap_or([1, 1]);
     let student = BranchOutput { logits: s.logits, levels: student_levels };
-    let teacher = match &model.teacher {
-        Some(t) => {
+    let teacher = match (&model.frozen_teacher, &model.teacher) {
+        (Some(f), _) => Some(f.forward(batch)?),
+        (None, Some(t)) => {
             let out = t.forward(s.fpd_input, batch.images.clone(), &batch.splat)?;
             Some(BranchOutput { logits: out.decoded.logits, levels: out.decoded.levels })
         }
-        None => None,
+        (None, None) => None,
     };
     loss.forward(&student, teacher.as_ref(), &batch.labels, Some(s.pillar_bev), kd_size)
 }

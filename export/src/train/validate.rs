@@ -64,17 +64,18 @@ pub fn evaluate(
 }
 
 /// Accumulates the teacher's IoU over `samples` (one frame at a time, in evaluation mode, on
-/// the student's pillar BEV map as in training); `None` without a teacher.
+/// its LiDAR branch's pillar BEV map as in training: the student's, or a frozen teacher's own);
+/// `None` without a teacher.
 pub fn evaluate_teacher(
     model: &TrainModel,
     samples: &[PreparedSample],
     layout: &SampleLayout,
     device: &Device,
 ) -> Result<Option<IouReport>> {
-    let Some(teacher) = &model.teacher else {
+    let Some((lidar, teacher)) = model.teacher_branch() else {
         return Ok(None);
     };
-    let (student, teacher) = (model.student.valid(), teacher.valid());
+    let (student, teacher) = (lidar.valid(), teacher.valid());
     let inner = device.clone().inner();
     let mut acc = IouAccumulator::new(layout.classes);
     for s in samples {

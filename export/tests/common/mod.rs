@@ -131,7 +131,12 @@ impl ModuleVisitor for Collect {
 
 /// Every float tensor of the modules (weights and batch-norm statistics), in module order.
 pub fn all_params(model: &TrainModel) -> Vec<f32> {
+    params_of(model)
+}
+
+/// Every float tensor of a module, in module order.
+pub fn params_of<M: Module>(module: &M) -> Vec<f32> {
     let mut c = Collect(Vec::new());
-    model.visit(&mut c);
+    module.visit(&mut c);
     c.0
 }
