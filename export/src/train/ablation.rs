@@ -239,7 +239,7 @@ pub fn run_ablation(plan: &AblationPlan, dataset: &mut Dataset) -> Result<Ablati
         let mut config = plan.base.clone();
         config.distillation = variant.mode;
         config.student.fpd_layers = variant.fpd_layers;
-        if matches!(variant.mode, Distillation::FeatureKd | Distillation::LogitKd | Distillation::All) {
+        if variant.mode.distils() {
             config.frozen_teacher = plan.frozen_teacher.clone();
         }
         config.steps = plan.steps;

@@ -3,8 +3,8 @@
 //! The model of the configuration is built on the device and trained for one warm-up step
 //! (shader compilation and autotuning on CubeCL backends happen there), then for `K` timed
 //! steps. Each step is split into data (the wait for the data loader, which assembles batches
-//! ahead on a worker thread as in training, and the upload to the device), forward (both branches and the loss, read back), backward (with
-//! the per-parameter gradients) and the optimiser's update, the device synchronised between
+//! ahead on a worker thread as in training, and the upload to the device), forward (both
+//! branches and the loss, read back), backward (with the per-parameter gradients) and the optimiser's update, the device synchronised between
 //! phases so that an asynchronous backend charges each phase its own work. Nothing is written
 //! to disk.
 
@@ -14,9 +14,8 @@ use lidar2map::{Error, Result};
 
 use super::config::TrainConfig;
 use super::dataset::PreparedSet;
-use super::loader::{LoadPlan, Prefetch};
+use super::loader::{LoadPlan, Prefetch, PREFETCH_STEPS};
 use super::parallel::TrainDevices;
-use super::run::PREFETCH_STEPS;
 use super::step::{optimizer, PhaseTimes, TrainModel};
 
 /// The figures of a step benchmark.
@@ -129,7 +128,7 @@ pub fn bench_steps(
         let mut loader = Prefetch::spawn(scope, plan, PREFETCH_STEPS);
         for step in 0..=steps {
             let start = Instant::now();
-            let (host, _) = loader.next_step()?;
+            let host = loader.next_step()?;
             let batches = replicas.upload(host.shards)?;
             replicas.sync()?;
             let data_time = start.elapsed();

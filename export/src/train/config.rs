@@ -40,6 +40,12 @@ impl Distillation {
         self != Self::Baseline
     }
 
+    /// Whether the student distils from the teacher (feature or logit KD): the modes a frozen
+    /// teacher serves.
+    pub fn distils(self) -> bool {
+        matches!(self, Self::FeatureKd | Self::LogitKd | Self::All)
+    }
+
     /// The name used in JSON and on the command line.
     pub fn name(self) -> &'static str {
         match self {
@@ -371,12 +377,7 @@ impl TrainConfig {
         if self.batch_size == 0 {
             return bad("batch_size", ">= 1", "0".into());
         }
-        if self.frozen_teacher.is_some()
-            && !matches!(
-                self.distillation,
-                Distillation::FeatureKd | Distillation::LogitKd | Distillation::All
-            )
-        {
+        if self.frozen_teacher.is_some() && !self.distillation.distils() {
             return bad(
                 "distillation",
                 "feature_kd, logit_kd or all with a frozen teacher (nothing else uses one)",

@@ -32,6 +32,9 @@ use super::dataset::{PreparedSample, SampleLayout};
 use super::run::batch_indices;
 use super::step::Batch;
 
+/// How many steps the data loader assembles ahead of the one training.
+pub const PREFETCH_STEPS: usize = 2;
+
 /// A batch assembled on the host, ready to upload (see [`HostBatch::upload`]).
 #[derive(Clone, Debug, PartialEq)]
 pub struct HostBatch {
@@ -230,15 +233,14 @@ impl Prefetch {
         Prefetch { next: steps.start, end: steps.end, rx }
     }
 
-    /// The host batches of the next step, and how long this thread waited for them.
-    pub fn next_step(&mut self) -> Result<(StepData, Duration)> {
+    /// The host batches of the next step (waiting for the worker if it is not ahead).
+    pub fn next_step(&mut self) -> Result<StepData> {
         if self.next >= self.end {
             return Err(Error::InvalidArgument(format!(
                 "data loader: step {} asked for, the plan ends at {}",
                 self.next, self.end
             )));
         }
-        let start = Instant::now();
         let data = self.rx.recv().map_err(|_| {
             Error::Internal(format!("data loader: the worker stopped before step {}", self.next))
         })??;
@@ -249,7 +251,7 @@ impl Prefetch {
             )));
         }
         self.next += 1;
-        Ok((data, start.elapsed()))
+        Ok(data)
     }
 }
 
@@ -326,7 +328,7 @@ mod tests {
         std::thread::scope(|scope| {
             let mut loader = Prefetch::spawn(scope, plan(&frames, &layout, &shards), 2);
             for step in 0..12 {
-                let (data, _) = loader.next_step().unwrap();
+                let data = loader.next_step().unwrap();
                 assert_eq!(data.step, step);
                 let picks = batch_indices(9, step, 3, frames.len());
                 // The first feature of each frame names it; shard 0 holds picks 0 and 1.
@@ -375,7 +377,7 @@ mod tests {
         // receiver is gone, long before its plan of usize::MAX steps.
         let first = std::thread::scope(|scope| {
             let mut loader = Prefetch::spawn(scope, plan, 1);
-            loader.next_step().unwrap().0.step
+            loader.next_step().unwrap().step
         });
         assert_eq!(first, 0);
     }

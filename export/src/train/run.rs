@@ -16,7 +16,7 @@ use crate::model::init::SplitMix64;
 use super::checkpoint::{latest_checkpoint, load_checkpoint, save_checkpoint, LoopState, CONFIG_FILE};
 use super::config::TrainConfig;
 use super::dataset::PreparedSet;
-use super::loader::{LoadPlan, Prefetch};
+use super::loader::{LoadPlan, Prefetch, PREFETCH_STEPS};
 use super::parallel::TrainDevices;
 use super::plot::{smooth, write_plot, Series, PALETTE};
 use super::step::{optimizer, StepLosses, TrainModel};
@@ -71,22 +71,27 @@ pub fn train_device() -> Device {
     Device::flex().autodiff()
 }
 
-/// How many steps the data loader assembles ahead of the one training.
-pub const PREFETCH_STEPS: usize = 2;
-
 /// Indices of the training frames of step `step`: each epoch is a permutation seeded by
 /// `seed` and the epoch number, walked `batch` frames at a time.
 pub fn batch_indices(seed: u64, step: usize, batch: usize, frames: usize) -> Vec<usize> {
+    let permutation = |epoch: usize| {
+        let mut order: Vec<usize> = (0..frames).collect();
+        let mut rng = SplitMix64::new(seed ^ (epoch as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15));
+        for i in (1..frames).rev() {
+            order.swap(i, rng.below(i as u64 + 1) as usize);
+        }
+        order
+    };
+    // A batch spans at most a few epochs: each permutation is built once, not per frame.
+    let mut current: Option<(usize, Vec<usize>)> = None;
     (0..batch)
         .map(|j| {
             let g = step * batch + j;
             let (epoch, pos) = (g / frames.max(1), g % frames.max(1));
-            let mut order: Vec<usize> = (0..frames).collect();
-            let mut rng = SplitMix64::new(seed ^ (epoch as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15));
-            for i in (1..frames).rev() {
-                order.swap(i, rng.below(i as u64 + 1) as usize);
+            if current.as_ref().is_none_or(|(e, _)| *e != epoch) {
+                current = Some((epoch, permutation(epoch)));
             }
-            order.get(pos).copied().unwrap_or(0)
+            current.as_ref().and_then(|(_, order)| order.get(pos).copied()).unwrap_or(0)
         })
         .collect()
 }
@@ -281,7 +286,7 @@ pub fn train(config: &TrainConfig, data: &PreparedSet, options: &RunOptions) -> 
         let mut model = model;
         while state.step < state.total_steps {
             let lr = config.optim.learning_rate_at(state.step, state.total_steps);
-            let (host, _) = loader.next_step()?;
+            let host = loader.next_step()?;
             let batches = replicas.upload(host.shards)?;
             let scale = config.distillation_scale_at(state.step, state.total_steps);
             let step_loss = if scale < 1.0 { loss.with_distillation_scale(scale) } else { loss.clone() };
