@@ -5,11 +5,14 @@ use std::time::{Duration, Instant};
 
 use clap::Args;
 use lidar2map::engine::{Engine, Provider};
+use lidar2map::metrics::IouAccumulator;
 use lidar2map::points::{read_points, PointFormat};
 use lidar2map::pose::Pose;
-use lidar2map::render::{render_local_map, write_labels_png};
+use lidar2map::render::{render_comparison, render_local_map, write_labels_png};
 use lidar2map::sweeps::{accumulate_sweeps, Sweep};
 use lidar2map::{Error, Result};
+use lidar2map_export::data::geojson::read_polygons;
+use lidar2map_export::data::rasterize::{rasterize_ego_patch, MapGeometry, RasterOptions};
 
 /// Arguments of `lidar2map infer`.
 #[derive(Debug, Args)]
@@ -40,6 +43,49 @@ pub struct InferArgs {
     /// Execution provider: cpu, cuda or tensorrt (falls back to cpu when unavailable).
     #[arg(long, default_value = "cpu")]
     pub provider: String,
+    /// Score the local map against a drivable-area GeoJSON (`Polygon` / `MultiPolygon` in the
+    /// world frame, metres, e.g. the nuScenes devkit's `drivable_area` layer): the polygons'
+    /// contours are the boundary class, rasterised as in training. Prints the boundary IoU and
+    /// writes a prediction-vs-truth picture (`--comparison`). Needs `--world-from-ego`.
+    #[arg(long)]
+    pub truth_geojson: Option<PathBuf>,
+    /// The ego pose in that world frame: `x,y,z,yaw_deg` or 16 numbers of a row-major 4 x 4
+    /// matrix (nuScenes `ego2global`).
+    #[arg(long, allow_hyphen_values = true)]
+    pub world_from_ego: Option<String>,
+    /// Where `--truth-geojson` writes its picture (default: `<OUT>` with `.vs_truth.png`).
+    #[arg(long)]
+    pub comparison: Option<PathBuf>,
+}
+
+/// The truth `--truth-geojson` asks for: the polygons' contours rasterised on the model's grid
+/// around the ego, as the boundary class.
+fn geojson_truth(args: &InferArgs, grid: &lidar2map::GridSpec) -> Result<Option<(PathBuf, Vec<u8>)>> {
+    let Some(path) = &args.truth_geojson else {
+        if args.world_from_ego.is_some() || args.comparison.is_some() {
+            return Err(Error::InvalidArgument(
+                "--world-from-ego and --comparison are for --truth-geojson, which was not given".into(),
+            ));
+        }
+        return Ok(None);
+    };
+    let Some(pose) = &args.world_from_ego else {
+        return Err(Error::InvalidArgument(format!(
+            "--truth-geojson {}: needs --world-from-ego (the ego pose in the GeoJSON's frame, e.g. nuScenes ego2global)",
+            path.display()
+        )));
+    };
+    let world_from_ego = parse_pose("--world-from-ego", pose)?;
+    let areas = read_polygons(path)?;
+    let map = MapGeometry { boundary_areas: areas, ..MapGeometry::default() };
+    let truth = rasterize_ego_patch(
+        &map,
+        &world_from_ego.to_bev(),
+        grid,
+        &RasterOptions::for_resolution(grid.resolution_m),
+    )?;
+    let comparison = args.comparison.clone().unwrap_or_else(|| args.out.with_extension("vs_truth.png"));
+    Ok(Some((comparison, truth.labels)))
 }
 
 /// Runs the inference and writes the pictures.
@@ -49,7 +95,7 @@ pub fn run(args: &InferArgs) -> Result<()> {
         None => PointFormat::from_path(&args.points)?,
     };
     let ego_from_sensor = match &args.ego_from_sensor {
-        Some(text) => parse_pose(text)?,
+        Some(text) => parse_pose("--ego-from-sensor", text)?,
         None => Pose::identity(),
     };
     let provider = Provider::parse(&args.provider)?;
@@ -62,6 +108,7 @@ pub fn run(args: &InferArgs) -> Result<()> {
     let engine = builder.commit()?;
     let load = t.elapsed();
     let meta = engine.meta();
+    let truth = geojson_truth(args, &meta.grid)?;
     println!(
         "model: {} ({}, intensity feature {} x {}, {} classes, {} x {} cells at {} m, provider {}{})",
         args.model.display(),
@@ -115,14 +162,14 @@ pub fn run(args: &InferArgs) -> Result<()> {
     let a = accumulated.stats;
     let p = timings.stats.pillarization;
     println!(
-        "points: read {}, dropped {} (near sensor {}, non-finite {}, over the {}-point budget {}, outside the grid {}), used {}",
+        "points: read {}, dropped {} (near sensor {}, non-finite {}, outside the grid {}, over the {}-point budget {}), used {}",
         cloud.len(),
         cloud.len().saturating_sub(p.kept),
         a.dropped_near_sensor,
         a.dropped_non_finite + p.dropped_non_finite,
+        p.dropped_outside_grid + timings.stats.points_cropped,
         meta.sweeps.max_points,
-        a.trimmed + timings.stats.points_trimmed,
-        p.dropped_outside_grid,
+        timings.stats.points_trimmed,
         p.kept
     );
     println!("pillars: {}", timings.stats.pillars);
@@ -150,6 +197,45 @@ pub fn run(args: &InferArgs) -> Result<()> {
         Some(labels) => println!("wrote {} and {}", args.out.display(), labels.display()),
         None => println!("wrote {}", args.out.display()),
     }
+    if let (Some((picture, labels)), Some(geojson)) = (truth, &args.truth_geojson) {
+        score_against(&map, &labels, &accumulated.points_in_ego, geojson, &picture)?;
+    }
+    Ok(())
+}
+
+/// Prints the boundary IoU of `map` against the GeoJSON's contours and writes the picture.
+fn score_against(
+    map: &lidar2map::local_map::LocalMap,
+    truth: &[u8],
+    points_in_ego: &[lidar2map::points::Point],
+    geojson: &std::path::Path,
+    picture: &std::path::Path,
+) -> Result<()> {
+    let classes = map.class_names();
+    let boundary = classes.iter().position(|c| c == "boundary").ok_or_else(|| {
+        Error::InvalidArgument(format!(
+            "--truth-geojson: the model has no boundary class (its classes: {})",
+            classes.join(", ")
+        ))
+    })?;
+    let mut iou = IouAccumulator::new(classes.len());
+    iou.add(map.labels(), truth, None)?;
+    let report = iou.report();
+    let value = report.iou[boundary].unwrap_or(0.0);
+    let truth_cells = truth.iter().filter(|&&l| usize::from(l) == boundary).count();
+    let predicted = map.labels().iter().filter(|&&l| usize::from(l) == boundary).count();
+    println!(
+        "boundary IoU {:.1} % against the contours of {} ({truth_cells} truth cells, {predicted} predicted; the other classes are not in a drivable area)",
+        100.0 * value,
+        geojson.display()
+    );
+    let caption = format!(
+        "truth: drivable-area contours of {}\nboundary IoU {:.1} %",
+        geojson.display(),
+        100.0 * value
+    );
+    render_comparison(map, truth, points_in_ego, &caption)?.save_png(picture)?;
+    println!("wrote {}", picture.display());
     Ok(())
 }
 
@@ -157,12 +243,12 @@ fn ms(d: Duration) -> String {
     format!("{:.1} ms", d.as_secs_f64() * 1e3)
 }
 
-/// Parses `x,y,z,yaw_deg` or a row-major 4 x 4 matrix of 16 numbers.
-fn parse_pose(text: &str) -> Result<Pose> {
+/// Parses the value of `flag`: `x,y,z,yaw_deg` or a row-major 4 x 4 matrix of 16 numbers.
+fn parse_pose(flag: &str, text: &str) -> Result<Pose> {
     let values: std::result::Result<Vec<f64>, _> = text.split(',').map(|s| s.trim().parse::<f64>()).collect();
     let bad = || {
         Error::InvalidArgument(format!(
-            "--ego-from-sensor: expected x,y,z,yaw_deg or 16 comma-separated numbers (row-major 4 x 4), found {text:?}"
+            "{flag}: expected x,y,z,yaw_deg or 16 comma-separated numbers (row-major 4 x 4), found {text:?}"
         ))
     };
     let values = values.map_err(|_| bad())?;
@@ -188,12 +274,13 @@ mod tests {
 
     #[test]
     fn poses_parse_in_both_forms() {
-        let p = parse_pose("1,2,3,90").unwrap();
+        let p = parse_pose("--ego-from-sensor", "1,2,3,90").unwrap();
         let q = p.transform_point([1.0, 0.0, 0.0]);
         assert!((q[0] - 1.0).abs() < 1e-9 && (q[1] - 3.0).abs() < 1e-9 && (q[2] - 3.0).abs() < 1e-9, "{q:?}");
-        let m = parse_pose("1,0,0,5, 0,1,0,6, 0,0,1,7, 0,0,0,1").unwrap();
+        let m = parse_pose("--ego-from-sensor", "1,0,0,5, 0,1,0,6, 0,0,1,7, 0,0,0,1").unwrap();
         assert_eq!(m.translation_m(), [5.0, 6.0, 7.0]);
-        assert!(parse_pose("1,2").unwrap_err().to_string().contains("x,y,z,yaw_deg"));
-        assert!(parse_pose("a,b,c,d").is_err());
+        let e = parse_pose("--world-from-ego", "1,2").unwrap_err().to_string();
+        assert!(e.contains("--world-from-ego") && e.contains("x,y,z,yaw_deg"), "{e}");
+        assert!(parse_pose("--ego-from-sensor", "a,b,c,d").is_err());
     }
 }

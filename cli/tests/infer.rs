@@ -13,6 +13,11 @@ const LIDAR2EGO: &str = "0.0020332718268036842,0.9997040629386902,0.024241721257
 -0.9999805092811584,0.0021756570786237717,-0.00584863917902112,0.0,\
 -0.005899650044739246,-0.02422935888171196,0.9996890425682068,1.8402299880981445,0,0,0,1";
 
+/// nuScenes `ego2global` of the sample, row-major (from its info.json).
+const EGO2GLOBAL: &str = "-0.345552921295166,0.9382579922676086,0.016282515600323677,411.3039245605469,\
+-0.9383381009101868,-0.34528031945228577,-0.01740977168083191,1180.890380859375,\
+-0.010712824761867523,-0.021294502541422844,0.9997158646583557,0.0,0,0,0,1";
+
 fn infer(args: &[&str], env: &[(&str, &str)]) -> Output {
     lidar2map(&[&["infer"], args].concat(), env)
 }
@@ -57,6 +62,44 @@ fn infer_writes_the_picture_and_labels_and_reports_each_stage() {
     assert!(values.iter().all(|&v| v < 4));
 }
 
+/// `--truth-geojson`: the nuScenes sample scored against the onenorth drivable area it lies in.
+#[test]
+fn truth_geojson_scores_the_boundary_against_the_drivable_area_contours() {
+    let dir = tempfile::tempdir().unwrap();
+    let models = export_untrained(&StudentConfig::cpu_small(), 3, dir.path()).unwrap();
+    let map = dir.path().join("map.png");
+    let geojson = common::shared_dir().join("data/maps/nuscenes_onenorth_drivable_area.json");
+    let sweep = nuscenes_sweep();
+    let out = infer(
+        &[
+            "--model",
+            models.fp32.to_str().unwrap(),
+            "--points",
+            sweep.to_str().unwrap(),
+            "--ego-from-sensor",
+            LIDAR2EGO,
+            "--world-from-ego",
+            EGO2GLOBAL,
+            "--truth-geojson",
+            geojson.to_str().unwrap(),
+            "--out",
+            map.to_str().unwrap(),
+        ],
+        &[],
+    );
+    let (stdout, stderr) = text(&out);
+    assert!(out.status.success(), "{stdout}\n{stderr}");
+    let line = stdout.lines().find(|l| l.starts_with("boundary IoU ")).unwrap_or_else(|| panic!("{stdout}"));
+    let iou: f64 = line["boundary IoU ".len()..].split(' ').next().unwrap().parse().unwrap();
+    assert!((0.0..=100.0).contains(&iou), "{line}");
+    // The road edges on both sides of the ego are in the truth (see data_real_logs.rs).
+    let cells: usize = line.split('(').nth(1).unwrap().split(' ').next().unwrap().parse().unwrap();
+    assert!(cells > 500, "{line}");
+    let picture = dir.path().join("map.vs_truth.png");
+    assert_eq!(&std::fs::read(&picture).unwrap()[1..4], b"PNG");
+    assert!(stdout.contains(&format!("wrote {}", picture.display())), "{stdout}");
+}
+
 /// Bad input: a non-zero exit and one line naming the problem, never a panic or backtrace.
 #[test]
 fn bad_input_is_one_line_and_a_non_zero_exit() {
@@ -92,6 +135,32 @@ fn bad_input_is_one_line_and_a_non_zero_exit() {
             "x,y,z,yaw_deg",
         ),
         (vec!["--model", &model, "--points", &sweep, "--out", &missing_dir], vec![], "missing/x.png"),
+        (
+            vec!["--model", &model, "--points", &sweep, "--truth-geojson", &sweep, "--out", &out_png],
+            vec![],
+            "needs --world-from-ego",
+        ),
+        (
+            vec!["--model", &model, "--points", &sweep, "--world-from-ego", "0,0,0,0", "--out", &out_png],
+            vec![],
+            "for --truth-geojson",
+        ),
+        (
+            vec![
+                "--model",
+                &model,
+                "--points",
+                &sweep,
+                "--truth-geojson",
+                "/no/such/area.json",
+                "--world-from-ego",
+                "0,0,0,0",
+                "--out",
+                &out_png,
+            ],
+            vec![],
+            "/no/such/area.json",
+        ),
         (vec!["--model", &model, "--points", &sweep, "--threads", "0", "--out", &out_png], vec![], "threads"),
         (
             vec!["--model", &model, "--points", &sweep, "--out", &out_png],

@@ -129,7 +129,8 @@ pub struct l2m_engine_info_t {
     pub classes: usize,
     /// Sweeps the model was trained with (the keyframe plus earlier ones).
     pub sweeps: u32,
-    /// Points are trimmed to this many per frame (current sweep first).
+    /// The point budget: at most this many points inside the grid per frame (current sweep
+    /// first; the sweep that crosses it thinned evenly).
     pub max_points: u32,
     /// Points nearer than this to the sensor were skipped in training, metres.
     pub min_distance_m: f32,
@@ -338,7 +339,8 @@ pub unsafe extern "C" fn l2m_engine_class_name(
 
 /// Runs one frame: reads the caller's points (moved into the ego frame by `ego_from_sensor`, a
 /// row-major 4 x 4 rigid transform of 16 doubles, or NULL when the points are in the ego frame
-/// already), trims them to the model's `max_points` (smallest time lag first), pillarizes them on
+/// already), fits them to the model's `max_points` (points outside the grid do not count; the
+/// smallest time lags first, the sweep that crosses the budget thinned evenly), pillarizes them on
 /// the model's grid, runs the model and stores the new local map (class probabilities and
 /// labels) in `*out_map`, which the caller frees with `l2m_local_map_free`.
 ///

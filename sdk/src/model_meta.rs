@@ -152,7 +152,8 @@ pub struct SweepSpec {
     pub sweeps: u32,
     /// Points nearer than this to the sensor are skipped, metres.
     pub min_distance_m: f32,
-    /// Points are trimmed to this many (current sweep first).
+    /// The point budget: at most this many points inside the grid, current sweep first
+    /// (applied by [`crate::points::budget::fit_to_budget`]).
     pub max_points: u32,
 }
 

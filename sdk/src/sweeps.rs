@@ -15,8 +15,9 @@
 //! 4. their `time_lag_s` becomes `timestamp(k) − timestamp(s)` (0 for the keyframe); the input
 //!    points' own `time_lag_s` is ignored.
 //!
-//! Points are appended keyframe first, then older and older sweeps, so trimming to
-//! [`SweepSpec::max_points`] drops the oldest points ([`AccumulationStats::trimmed`]).
+//! Points are appended keyframe first, then older and older sweeps. All of them are kept: the
+//! model's point budget ([`SweepSpec::max_points`]) is applied afterwards, on the model's grid,
+//! by [`crate::points::budget::fit_to_budget`].
 //!
 //! # Precision
 //! The combined transform of each sweep is composed once in f64 (world coordinates are in the
@@ -53,8 +54,6 @@ pub struct AccumulationStats {
     pub dropped_near_sensor: usize,
     /// Points dropped for a NaN or infinite channel (before or after the transform).
     pub dropped_non_finite: usize,
-    /// Valid points dropped because [`SweepSpec::max_points`] was reached.
-    pub trimmed: usize,
 }
 
 /// Accumulated points in the keyframe's ego frame.
@@ -119,12 +118,11 @@ pub fn accumulate_sweeps_into(sweeps: &[Sweep<'_>], spec: &SweepSpec, out: &mut 
         transforms.push((transform, (key.timestamp_s - sweep.timestamp_s) as f32));
     }
 
-    let max_points = spec.max_points as usize;
     let total: usize = used.iter().map(|s| s.points_in_sensor.len()).sum();
-    out.points_in_ego.reserve(total.min(max_points));
+    out.points_in_ego.reserve(total);
     out.stats.sweeps_used = used.len();
     out.stats.points_read = total;
-    let filter = Filter { min_distance_m: spec.min_distance_m, max_points };
+    let filter = Filter { min_distance_m: spec.min_distance_m };
     for (sweep, &(transform, time_lag_s)) in used.iter().zip(&transforms) {
         let (batches, rest) = sweep.points_in_sensor.as_chunks::<LANES>();
         for batch in batches {
@@ -148,7 +146,6 @@ const LANES: usize = 8;
 #[derive(Clone, Copy, Debug)]
 struct Filter {
     min_distance_m: f32,
-    max_points: usize,
 }
 
 /// Appends the first `live` points of `batch` that pass the filters, moved by `transform`.
@@ -185,8 +182,6 @@ fn append_batch(
             stats.dropped_non_finite += 1;
         } else if near[j] {
             stats.dropped_near_sensor += 1;
-        } else if out.points_in_ego.len() == filter.max_points {
-            stats.trimmed += 1;
         } else {
             let [x_m, y_m, z_m] = moved[j];
             out.points_in_ego.push(Point { x_m, y_m, z_m, intensity: batch[j].intensity, time_lag_s });
@@ -343,7 +338,7 @@ mod tests {
     }
 
     #[test]
-    fn trimming_keeps_the_keyframe_first() {
+    fn every_point_is_kept_keyframe_first_and_only_spec_sweeps_are_used() {
         let key_points: Vec<_> = (0..5).map(|i| pt(10.0 + i as f32, 0.0, 0.0)).collect();
         let old_points: Vec<_> = (0..5).map(|i| pt(20.0 + i as f32, 0.0, 0.0)).collect();
         let oldest_points: Vec<_> = (0..5).map(|i| pt(30.0 + i as f32, 0.0, 0.0)).collect();
@@ -352,12 +347,14 @@ mod tests {
             sweep(&old_points, Pose::identity(), 2.5),
             sweep(&oldest_points, Pose::identity(), 2.0),
         ];
+        // A budget of 7 does not trim here (that is `points::budget`, on the model's grid).
         let acc = accumulate_sweeps(&sweeps, &spec(3, 7)).unwrap();
         let xs: Vec<f32> = acc.points_in_ego.iter().map(|p| p.x_m).collect();
-        assert_eq!(xs, vec![10.0, 11.0, 12.0, 13.0, 14.0, 20.0, 21.0]);
+        let want: Vec<f32> =
+            [&key_points, &old_points, &oldest_points].iter().flat_map(|v| v.iter().map(|p| p.x_m)).collect();
+        assert_eq!(xs, want);
         let lags: Vec<f32> = acc.points_in_ego.iter().map(|p| p.time_lag_s).collect();
-        assert_eq!(lags, vec![0.0, 0.0, 0.0, 0.0, 0.0, 0.5, 0.5]);
-        assert_eq!(acc.stats.trimmed, 8);
+        assert_eq!(lags, [[0.0; 5], [0.5; 5], [1.0; 5]].concat());
         assert_eq!(acc.stats.points_read, 15);
         // Only spec.sweeps sweeps are used.
         let acc = accumulate_sweeps(&sweeps, &spec(2, 100)).unwrap();
@@ -492,7 +489,7 @@ mod tests {
         let s = acc.stats;
         assert_eq!(s.points_read, 34_688);
         assert_eq!(s.dropped_near_sensor, 8_526);
-        assert_eq!(s.dropped_non_finite + s.trimmed, 0);
+        assert_eq!(s.dropped_non_finite, 0);
         assert_eq!(acc.points_in_ego.len(), 34_688 - 8_526);
         let kept = points.iter().filter(|p| !(p.x_m.abs() < 2.2 && p.y_m.abs() < 2.2));
         let mut max_err = 0f64;
@@ -520,13 +517,10 @@ mod tests {
             })
             .collect();
         let per_sweep = acc.points_in_ego.len();
-        let untrimmed = accumulate_sweeps(&sweeps, &SweepSpec::REFERENCE).unwrap();
-        assert_eq!((untrimmed.points_in_ego.len(), untrimmed.stats.trimmed), (3 * per_sweep, 0));
-        // 3 x 26,162 points fit the reference's 81,920: trim to 60,000 to see the oldest go.
+        // Accumulation keeps every point, over the budget too (3 x 26,162 = 78,486 here).
         let all =
             accumulate_sweeps(&sweeps, &SweepSpec { max_points: 60_000, ..SweepSpec::REFERENCE }).unwrap();
-        assert_eq!(all.points_in_ego.len(), 60_000);
-        assert_eq!(all.stats.trimmed, 3 * per_sweep - 60_000);
+        assert_eq!(all.points_in_ego.len(), 3 * per_sweep);
         let mut max_err = 0f32;
         for (i, q) in all.points_in_ego.iter().enumerate() {
             let (s, p) = (i / per_sweep, &acc.points_in_ego[i % per_sweep]);
@@ -539,8 +533,8 @@ mod tests {
         // And into pillars on the map-setting grid.
         let pillars = pillarize(&all.points_in_ego, &GridSpec::MAP_SETTING).unwrap();
         let ps = pillars.stats;
-        assert_eq!(ps.points_in, 60_000);
-        assert_eq!(ps.kept + ps.dropped_outside_grid + ps.dropped_non_finite, 60_000);
+        assert_eq!(ps.points_in, 3 * per_sweep);
+        assert_eq!(ps.kept + ps.dropped_outside_grid + ps.dropped_non_finite, 3 * per_sweep);
         assert!(ps.kept > 30_000 && ps.kept == pillars.num_points(), "{ps:?}");
         assert!(pillars.num_pillars > 5_000 && pillars.num_pillars < ps.kept, "{}", pillars.num_pillars);
         let lagged =

@@ -8,6 +8,7 @@ use lidar2map::engine::Engine;
 use lidar2map::local_map::LocalMap;
 use lidar2map::model_meta::{map_classes, IntensitySpec, ModelMeta, Precision};
 use lidar2map::pillars::{pillarize, Pillarizer};
+use lidar2map::points::budget::fit_to_budget;
 use lidar2map::points::intensity::scaled_for_model;
 use lidar2map::points::{read_points, Point, PointFormat};
 use lidar2map::render::{read_labels_png, render_local_map, write_labels_png};
@@ -263,19 +264,41 @@ fn nuscenes_sample_end_to_end() {
     println!("pictures in {}", out.display());
 }
 
+/// The point budget on a real 64-beam sweep (99,229 points, stored in firing order): points
+/// outside the grid do not count against it, and what it keeps covers every direction. The
+/// reference rule (the first 81,920 points as stored) lost 30-60 % of the in-grid points of
+/// four of twelve 30-degree sectors of this sweep.
 #[test]
-fn av2_sweep_over_the_point_budget_is_trimmed_current_sweep_first() {
+fn av2_sweep_over_the_point_budget_keeps_every_direction() {
     let (_dir, models) = export();
     let engine = Engine::builder(&models.fp32).with_threads(2).commit().unwrap();
     let points = av2_points_in_ego();
     assert_eq!(points.len(), 99_229);
+    let grid = engine.meta().grid;
     let budget = engine.meta().sweeps.max_points as usize;
+    assert!(points.len() > budget);
+    let inside: Vec<Point> =
+        points.iter().filter(|p| grid.cell_of(p.x_m, p.y_m, p.z_m).is_some()).copied().collect();
     let (map, timings) = engine.infer_points(&points).unwrap();
-    assert_eq!(timings.stats.points_trimmed, points.len() - budget);
-    assert_eq!(timings.stats.pillarization.points_in, budget);
-    // One sweep has one time lag, so the first `budget` points are kept: as pillarizing them.
-    let kept = pillarize(&for_model(&engine, &points[..budget]), &engine.meta().grid).unwrap();
-    assert_eq!(engine.infer_pillars(&kept).unwrap(), map);
+    let stats = timings.stats;
+    assert_eq!(stats.points_cropped, points.len() - inside.len());
+    assert_eq!(stats.points_trimmed, inside.len().saturating_sub(budget));
+    assert_eq!(stats.pillarization.points_in, inside.len().min(budget));
+    assert_eq!(stats.pillarization.dropped_outside_grid, 0);
+    // The engine runs exactly on what `fit_to_budget` keeps.
+    let (kept, _) = fit_to_budget(&points, &grid, budget);
+    let pillars = pillarize(&for_model(&engine, &kept), &grid).unwrap();
+    assert_eq!(engine.infer_pillars(&pillars).unwrap(), map);
+    // Every 30-degree sector keeps at least 90 % of the overall share.
+    let sector = |p: &Point| (((p.y_m.atan2(p.x_m).to_degrees() + 180.0) / 30.0) as usize).min(11);
+    let (mut all, mut got) = ([0usize; 12], [0usize; 12]);
+    inside.iter().for_each(|p| all[sector(p)] += 1);
+    kept.iter().for_each(|p| got[sector(p)] += 1);
+    let share = kept.len() as f64 / inside.len() as f64;
+    for s in 0..12 {
+        let r = got[s] as f64 / all[s].max(1) as f64;
+        assert!(r >= 0.9 * share, "sector {s}: kept {} of {} ({r:.2}, overall {share:.2})", got[s], all[s]);
+    }
 }
 
 /// FP16 I/O and weights against FP32 on real frames. The untrained student's logits reach the
@@ -290,8 +313,9 @@ fn fp32_and_fp16_engines_agree_on_real_frames() {
     for (name, points) in [("nuscenes", nuscenes_points_in_ego()), ("av2", av2_points_in_ego())] {
         let (a, _) = e32.infer_points(&points).unwrap();
         let (b, _) = e16.infer_points(&points).unwrap();
-        let kept = &points[..points.len().min(81_920)];
-        let pillars = pillarize(&for_model(&e32, kept), &e32.meta().grid).unwrap();
+        let grid = e32.meta().grid;
+        let (kept, _) = fit_to_budget(&points, &grid, e32.meta().sweeps.max_points as usize);
+        let pillars = pillarize(&for_model(&e32, &kept), &grid).unwrap();
         let la = e32.run_logits(&pillars).unwrap();
         let lb = e16.run_logits(&pillars).unwrap();
         let range = la.iter().fold(0f32, |m, v| m.max(v.abs()));
@@ -321,8 +345,10 @@ fn fp16_features_buffer_kept_between_frames_changes_no_result() {
     let (_dir, models) = export();
     let probe = Engine::builder(&models.fp16).commit().unwrap();
     let grid = probe.meta().grid;
-    let frames = [nuscenes_points_in_ego(), av2_points_in_ego()]
-        .map(|points| pillarize(&for_model(&probe, &points[..points.len().min(81_920)]), &grid).unwrap());
+    let frames = [nuscenes_points_in_ego(), av2_points_in_ego()].map(|points| {
+        let (kept, _) = fit_to_budget(&points, &grid, probe.meta().sweeps.max_points as usize);
+        pillarize(&for_model(&probe, &kept), &grid).unwrap()
+    });
     assert_ne!(frames[0].num_points(), frames[1].num_points());
     let fresh: Vec<Vec<f32>> = frames
         .iter()

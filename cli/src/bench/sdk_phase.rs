@@ -97,7 +97,7 @@ pub struct SdkRun {
     /// Points the engine pillarized and fed (inside the grid, after trimming).
     pub points_fed: usize,
     pub pillars: usize,
-    /// The last frame's cloud trimmed as the engine trims it: the bare and Python phases'
+    /// The last frame's cloud fitted to the point budget as the engine fits it: the bare and Python phases'
     /// input (every frame reads the same file or sweep).
     pub cloud: Vec<Point>,
     /// Peak resident memory at the end of the phase, engine alive.
@@ -149,7 +149,13 @@ pub fn run(args: &BenchArgs, model: &Path, label: Option<&str>) -> Result<SdkRun
             });
         }
         if i + 1 == total {
-            let cloud = lidar2map::engine::trim_points(&points, meta.sweeps.max_points as usize).into_owned();
+            let cloud = lidar2map::points::budget::fit_to_budget(
+                &points,
+                &meta.grid,
+                meta.sweeps.max_points as usize,
+            )
+            .0
+            .into_owned();
             last = Some((cloud, timings.stats));
         }
         bar.inc(1);

@@ -10,6 +10,7 @@ use std::sync::Arc;
 
 use indicatif::{ProgressBar, ProgressStyle};
 use lidar2map::pillars::pillarize;
+use lidar2map::points::budget::fit_to_budget;
 use lidar2map::points::intensity::scaled_for_model;
 use lidar2map::sweeps::{accumulate_sweeps, Sweep};
 use lidar2map::{Error, Result};
@@ -226,6 +227,10 @@ pub fn cache_key(config: &TrainConfig, version: &str) -> String {
         "grid": config.student.grid,
         "classes": config.student.classes,
         "sweeps": config.sweeps,
+        // The point budget's rule (`points::budget`): points outside the grid do not count, the
+        // sweep that crosses it is thinned evenly (samples of the earlier rule were cut in
+        // storage order).
+        "point_budget": "grid-first-even-thinning",
         "cameras": config.camera_channels(),
         "frustum": config.teacher.camera.frustum,
         "raster": format!("{:?}", RasterOptions::for_resolution(config.student.grid.resolution_m)),
@@ -255,10 +260,8 @@ pub fn prepare_frame(
     let sample = TrainingSample::load(frame, map, &opts)?;
     let sweeps: Vec<Sweep<'_>> = sample.sweeps.iter().map(LidarSweep::as_sweep).collect();
     let accumulated = accumulate_sweeps(&sweeps, &config.sweeps)?;
-    let points = scaled_for_model(
-        std::borrow::Cow::Borrowed(&accumulated.points_in_ego),
-        config.student.intensity_feature_scale,
-    );
+    let (kept, _) = fit_to_budget(&accumulated.points_in_ego, &grid, config.sweeps.max_points as usize);
+    let points = scaled_for_model(kept, config.student.intensity_feature_scale);
     let pillars = pillarize(&points, &grid)?;
     let labels = match (sample.map, sample.vehicles) {
         (Some(map), _) => map.labels,

@@ -1,6 +1,5 @@
-//! One frame through the engine: trim, pillarize, run, softmax and argmax, with timings.
+//! One frame through the engine: point budget, pillarize, run, softmax and argmax, with timings.
 
-use std::borrow::Cow;
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
@@ -11,6 +10,7 @@ use crate::grid::GridSpec;
 use crate::local_map::LocalMap;
 use crate::model_meta::Precision;
 use crate::pillars::{PillarStats, Pillarizer, Pillars};
+use crate::points::budget::fit_to_budget;
 use crate::points::intensity::scaled_for_model;
 use crate::points::Point;
 
@@ -44,8 +44,11 @@ impl FrameTimings {
 pub struct FrameStats {
     /// Points given.
     pub points_given: usize,
-    /// Points dropped because the frame had more than the model's `sweeps.max_points`
-    /// (the oldest: current sweep first, as in training).
+    /// Points outside the grid removed before the point budget (only for a frame over the
+    /// model's `sweeps.max_points`; otherwise pillarization counts them).
+    pub points_cropped: usize,
+    /// Points inside the grid dropped by the point budget (older sweeps first, the sweep that
+    /// crosses it thinned evenly; see [`crate::points::budget`]).
     pub points_trimmed: usize,
     /// Pillarization of the remaining points (kept, outside the grid, non-finite).
     pub pillarization: PillarStats,
@@ -81,31 +84,6 @@ impl PillarizerPool {
     }
 }
 
-/// The first `max_points` points in "current sweep first" order: by time lag, stable, so
-/// points of equal lag keep their order (NaN lags last). Borrows when nothing needs to move.
-/// What [`Engine::infer_points`](super::Engine::infer_points) keeps of a cloud with more
-/// points than the model's `max_points`.
-pub fn trim_points(points_in_ego: &[Point], max_points: usize) -> Cow<'_, [Point]> {
-    if points_in_ego.len() <= max_points {
-        return Cow::Borrowed(points_in_ego);
-    }
-    // `!(b < a)` on purpose: a NaN lag does not break the order (it is dropped later).
-    #[allow(clippy::neg_cmp_op_on_partial_ord)]
-    let sorted = points_in_ego.windows(2).all(|w| !(w[1].time_lag_s < w[0].time_lag_s));
-    if sorted {
-        return Cow::Borrowed(&points_in_ego[..max_points]);
-    }
-    let mut v = points_in_ego.to_vec();
-    // NaN lags sort last (they are dropped by pillarization anyway).
-    v.sort_by(|a, b| {
-        a.time_lag_s
-            .partial_cmp(&b.time_lag_s)
-            .unwrap_or_else(|| a.time_lag_s.is_nan().cmp(&b.time_lag_s.is_nan()))
-    });
-    v.truncate(max_points);
-    Cow::Owned(v)
-}
-
 impl Engine {
     /// Runs the model on pillars (made on this model's grid) and returns the raw logits. The
     /// features may be f32 or, for an FP16 model, f16 ([`Pillars::features_f16`]). The
@@ -132,8 +110,9 @@ impl Engine {
         LocalMap::from_logits(self.meta.grid, self.meta.classes.clone(), &logits)
     }
 
-    /// The whole frame: trims to the model's `sweeps.max_points` (current sweep first, i.e.
-    /// keeping the smallest time lags), scales the intensity (0..1, as the readers give it) by
+    /// The whole frame: fits the points to the model's `sweeps.max_points`
+    /// ([`crate::points::budget::fit_to_budget`]: points outside the grid first, then older
+    /// sweeps, the sweep that crosses the budget thinned evenly), scales the intensity (0..1, as the readers give it) by
     /// the model's [`crate::model_meta::IntensitySpec`], pillarizes on the model's grid,
     /// runs, and returns the local map with the time of each stage.
     ///
@@ -142,8 +121,8 @@ impl Engine {
     pub fn infer_points(&self, points_in_ego: &[Point]) -> Result<(LocalMap, FrameTimings)> {
         let t0 = Instant::now();
         let max_points = self.meta.sweeps.max_points as usize;
-        let kept =
-            scaled_for_model(trim_points(points_in_ego, max_points), self.meta.intensity.feature_scale);
+        let (kept, budget) = fit_to_budget(points_in_ego, &self.meta.grid, max_points);
+        let kept = scaled_for_model(kept, self.meta.intensity.feature_scale);
         let (run, stats, num_pillars, t1) =
             self.pillarizers.with_pillars(&kept, &self.meta.grid, self.meta.precision, |pillars| {
                 let t1 = Instant::now();
@@ -163,34 +142,12 @@ impl Engine {
             softmax_argmax: t3 - t2,
             stats: FrameStats {
                 points_given: points_in_ego.len(),
-                points_trimmed: points_in_ego.len() - kept.len(),
+                points_cropped: budget.cropped,
+                points_trimmed: budget.trimmed,
                 pillarization: stats,
                 pillars: num_pillars,
             },
         };
         Ok((map, timings))
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    fn p(time_lag_s: f32, x_m: f32) -> Point {
-        Point { x_m, y_m: 0.0, z_m: 0.0, intensity: 0.0, time_lag_s }
-    }
-
-    #[test]
-    fn trimming_keeps_the_current_sweep() {
-        let sorted = [p(0.0, 1.0), p(0.0, 2.0), p(0.05, 3.0), p(0.1, 4.0)];
-        assert!(matches!(trim_points(&sorted, 10), Cow::Borrowed(s) if s.len() == 4));
-        assert!(matches!(trim_points(&sorted, 3), Cow::Borrowed(s) if s.len() == 3));
-        let shuffled = [p(0.1, 4.0), p(0.0, 1.0), p(0.05, 3.0), p(0.0, 2.0)];
-        let t = trim_points(&shuffled, 3);
-        let xs: Vec<f32> = t.iter().map(|q| q.x_m).collect();
-        assert_eq!(xs, [1.0, 2.0, 3.0]);
-        let with_nan = [p(f32::NAN, 9.0), p(0.1, 4.0), p(0.0, 1.0)];
-        let xs: Vec<f32> = trim_points(&with_nan, 2).iter().map(|q| q.x_m).collect();
-        assert_eq!(xs, [1.0, 4.0]);
     }
 }

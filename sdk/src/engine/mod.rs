@@ -41,7 +41,7 @@ pub mod runtime;
 
 use std::path::{Path, PathBuf};
 
-pub use frame::{trim_points, FrameStats, FrameTimings};
+pub use frame::{FrameStats, FrameTimings};
 pub use provider::Provider;
 
 use crate::error::{Error, Result};

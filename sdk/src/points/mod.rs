@@ -28,6 +28,7 @@
 #[cfg(feature = "av2")]
 mod av2;
 mod bin;
+pub mod budget;
 mod format;
 pub mod intensity;
 mod io;
