@@ -382,7 +382,47 @@ impl Ablation {
                 r.seconds_mean
             );
         }
+        let verdicts = self.against_baseline();
+        if !verdicts.is_empty() {
+            t.push_str(
+                "\nAgainst the baseline of the same depth (a difference counts when it is larger than \
+                 the sum of the two rows' seed std's):\n\n",
+            );
+            for v in verdicts {
+                let _ = writeln!(t, "- {v}");
+            }
+        }
         t
+    }
+
+    /// One sentence per row (and per teacher) that has a baseline row of the same FPD depth:
+    /// the difference of the means in points, the sum of the two seed std's, and whether the
+    /// difference is beyond that sum.
+    pub fn against_baseline(&self) -> Vec<String> {
+        let verdict = |diff: f64, noise: f64| {
+            let word = if diff.abs() > noise { "beyond the seed noise" } else { "within the seed noise" };
+            format!("{:+.1} points (std sum {:.1}): {word}", 100.0 * diff, 100.0 * noise)
+        };
+        let mut out = Vec::new();
+        for r in &self.rows {
+            let Some(base) =
+                self.rows.iter().find(|b| b.variant == "baseline" && b.fpd_layers == r.fpd_layers)
+            else {
+                continue;
+            };
+            if r.variant != "baseline" {
+                let v = verdict(r.miou_mean - base.miou_mean, r.miou_std + base.miou_std);
+                out.push(format!("{} ({} layers), student: {v}", r.variant, r.fpd_layers));
+            }
+            if let (Some(m), Some(s)) = (r.teacher_miou_mean, r.teacher_miou_std) {
+                let v = verdict(m - base.miou_mean, s + base.miou_std);
+                out.push(format!(
+                    "{} ({} layers), its teacher against the baseline student: {v}",
+                    r.variant, r.fpd_layers
+                ));
+            }
+        }
+        out
     }
 
     /// Writes `ablation.json`, `ablation.md` and `ablation.png` into `out`.
@@ -550,6 +590,26 @@ mod tests {
             "{md}"
         );
         assert!(md.contains("| baseline | 3 |") && md.contains("| - | 52.2 |"), "{md}");
+        // all: 52.0 ± 2.0 against 42.0 ± 2.0; its teacher 62.0 ± 1.0.
+        assert!(
+            md.contains("- all (3 layers), student: +10.0 points (std sum 4.0): beyond the seed noise"),
+            "{md}"
+        );
+        assert!(
+            md.contains("- all (3 layers), its teacher against the baseline student: +20.0 points (std sum 3.0): beyond"),
+            "{md}"
+        );
+        let close = Ablation {
+            rows: vec![
+                row("baseline", &[0.40, 0.45, 0.50], None, None),
+                row("all", &[0.44, 0.46, 0.48], None, None),
+            ],
+            ..a.clone()
+        };
+        assert_eq!(
+            close.against_baseline(),
+            ["all (3 layers), student: +1.0 points (std sum 7.0): within the seed noise"]
+        );
         let pic = a.chart();
         let count = |c: [u8; 3]| pic.rgb.chunks(3).filter(|p| *p == c).count();
         // Two bars of ours; the taller one (all) has more pixels than baseline's.
