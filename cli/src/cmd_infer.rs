@@ -221,19 +221,15 @@ fn score_against(
     let mut iou = IouAccumulator::new(classes.len());
     iou.add(map.labels(), truth, None)?;
     let report = iou.report();
-    let value = report.iou[boundary].unwrap_or(0.0);
+    // Undefined (no boundary cell in the prediction or the truth) is "n/a", not 0.
+    let value = report.iou[boundary].map_or_else(|| "n/a".to_string(), |v| format!("{:.1} %", 100.0 * v));
     let truth_cells = truth.iter().filter(|&&l| usize::from(l) == boundary).count();
     let predicted = map.labels().iter().filter(|&&l| usize::from(l) == boundary).count();
     println!(
-        "boundary IoU {:.1} % against the contours of {} ({truth_cells} truth cells, {predicted} predicted; the other classes are not in a drivable area)",
-        100.0 * value,
+        "boundary IoU {value} against the contours of {} ({truth_cells} truth cells, {predicted} predicted; the other classes are not in a drivable area)",
         geojson.display()
     );
-    let caption = format!(
-        "truth: drivable-area contours of {}\nboundary IoU {:.1} %",
-        geojson.display(),
-        100.0 * value
-    );
+    let caption = format!("truth: drivable-area contours of {}\nboundary IoU {value}", geojson.display());
     render_comparison(map, truth, points_in_ego, &caption)?.save_png(picture)?;
     println!("wrote {}", picture.display());
     Ok(())
