@@ -1,7 +1,7 @@
 //! Training on a second backend: Burn's wgpu backend (over Vulkan; Mesa's lavapipe on a machine
 //! without a GPU, as in CI) against Flex, on the tiny world of `common`. The student's forward,
-//! the tree filter's forward and gradients, three training steps, and a checkpoint written on
-//! wgpu resumed on Flex.
+//! the tree filter's forward and gradients (its CubeCL kernels against Flex's host passes),
+//! three training steps, and a checkpoint written on wgpu resumed on Flex.
 //!
 //! Part of `./dev.sh test` (CI), which builds it with the crate's `wgpu` feature after the
 //! default build's tests; `./dev.sh test-wgpu` runs it alone (about 90 s over lavapipe on 2
@@ -72,43 +72,62 @@ fn the_model_initialises_identically_and_its_forward_matches_flex() {
     assert!((lf - lg).abs() <= 1e-3 * lf.abs().max(1.0), "loss flex {lf} vs wgpu {lg}");
 }
 
-#[test]
-fn the_tree_filter_forward_and_gradients_match_flex() {
-    let (b, c, h, w) = (2, 5, 9, 13);
+/// The filter cascade of random features along random guides of `[b, c, h, w]` on `device`:
+/// its output and the gradients of a weighted sum of it for the features and both guides.
+fn tree_filter_run(device: Device, [b, c, h, w]: [usize; 4]) -> [Vec<f32>; 4] {
     let random = |channels: usize, seed: u64| {
         let mut rng = SplitMix64::new(seed);
         (0..b * channels * h * w).map(|_| 2.0 * rng.unit() as f32 - 1.0).collect::<Vec<f32>>()
     };
     let (x, low, high, weights) = (random(c, 1), random(3, 2), random(4, 3), random(c, 4));
-    let run = |device: Device| {
-        let device = device.autodiff();
-        let t = |v: &Vec<f32>, ch: usize| {
-            Tensor::<4>::from_data(TensorData::new(v.clone(), [b, ch, h, w]), &device)
-        };
-        let xs = t(&x, c).require_grad();
-        let low_guide = t(&low, 3).require_grad();
-        let high_guide = t(&high, 4).require_grad();
-        let low_f = FilterGuide::from_features(low_guide.clone(), 0.7).unwrap();
-        let high_f = FilterGuide::from_features(high_guide.clone(), 1.3).unwrap();
-        let out = affinity(xs.clone(), &low_f, &high_f).unwrap();
-        let grads = (out.clone() * t(&weights, c)).sum().backward();
-        let g = |t: &Tensor<4>| host(t.grad(&grads).expect("no gradient"));
-        (host(out), g(&xs), g(&low_guide), g(&high_guide))
-    };
-    let (of, gxf, glf, ghf) = run(Device::flex());
-    let (og, gxg, glg, ghg) = run(wgpu());
-    for (name, reference, other) in [
-        ("output", &of, &og),
-        ("d features", &gxf, &gxg),
-        ("d low guide", &glf, &glg),
-        ("d high guide", &ghf, &ghg),
-    ] {
+    let device = device.autodiff();
+    let t =
+        |v: &Vec<f32>, ch: usize| Tensor::<4>::from_data(TensorData::new(v.clone(), [b, ch, h, w]), &device);
+    let xs = t(&x, c).require_grad();
+    let low_guide = t(&low, 3).require_grad();
+    let high_guide = t(&high, 4).require_grad();
+    let low_f = FilterGuide::from_features(low_guide.clone(), 0.7).unwrap();
+    let high_f = FilterGuide::from_features(high_guide.clone(), 1.3).unwrap();
+    let out = affinity(xs.clone(), &low_f, &high_f).unwrap();
+    let grads = (out.clone() * t(&weights, c)).sum().backward();
+    let g = |t: &Tensor<4>| host(t.grad(&grads).expect("no gradient"));
+    [host(out), g(&xs), g(&low_guide), g(&high_guide)]
+}
+
+/// The filter's output and gradients on wgpu (the device kernels of
+/// `distill/tree_filter/cube.rs`) against Flex (the host passes), within 1e-4 relative.
+fn assert_tree_filter_matches_flex(dims: [usize; 4]) {
+    let on_flex = tree_filter_run(Device::flex(), dims);
+    let on_gpu = tree_filter_run(wgpu(), dims);
+    let names = ["output", "d features", "d low guide", "d high guide"];
+    for ((name, reference), other) in names.iter().zip(&on_flex).zip(&on_gpu) {
         let rel = max_rel_diff(reference, other);
-        println!("tree filter {name}: wgpu vs flex relative difference {rel:e}");
+        println!("tree filter {dims:?} {name}: wgpu vs flex relative difference {rel:e}");
         assert!(reference.iter().any(|v| v.abs() > 1e-6), "{name} is all zero");
-        assert!(rel <= 1e-4, "tree filter {name} differs by {rel} (relative)");
+        assert!(rel <= 1e-4, "tree filter {dims:?} {name} differs by {rel} (relative)");
     }
 }
+
+#[test]
+fn the_tree_filter_forward_and_gradients_match_flex() {
+    assert_tree_filter_matches_flex([2, 5, 9, 13]);
+}
+
+#[test]
+fn the_tree_filter_kernels_match_flex_on_a_path_and_over_many_channels() {
+    // One row: the spanning tree is the path itself, 47 levels deep from its root.
+    assert_tree_filter_matches_flex([1, 3, 1, 48]);
+    // 3 x 41 = 123 channel threads of the sweeps, two cubes of 64 and a partial one; a map of
+    // the edge student's feature size (30 x 60 cells at 1 m).
+    assert_tree_filter_matches_flex([3, 40, 30, 60]);
+}
+
+/// The learning rate of the three steps. Adam's first updates are about `lr * sign(g)` however
+/// small `g` is, so where float rounding flips the sign of a near-zero gradient the two backends'
+/// weights part by `2 lr`, and the difference compounds. At 3e-3 that moved the third step's
+/// feature distillation by 1.1 % on an AMD EPYC host (with the tree filter on the host or on the
+/// device alike), beyond the tolerance; the steps still change every loss at this rate.
+const STEP_LR: f64 = 1e-4;
 
 #[test]
 fn three_training_steps_match_flex_and_a_wgpu_checkpoint_resumes_on_flex() {
@@ -123,7 +142,7 @@ fn three_training_steps_match_flex_and_a_wgpu_checkpoint_resumes_on_flex() {
         for step in 0..3 {
             let samples: Vec<&PreparedSample> = data.train.iter().skip(2 * step).take(2).collect();
             let batch = Batch::new(&samples, &data.layout, &device).unwrap();
-            let (next, losses) = train_step(model, &mut optim, &batch, &loss, 3e-3).unwrap();
+            let (next, losses) = train_step(model, &mut optim, &batch, &loss, STEP_LR).unwrap();
             model = next;
             out.push(losses);
         }

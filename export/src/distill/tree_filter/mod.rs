@@ -12,6 +12,8 @@
 //! low-level guide (the raw pillar BEV map), then along the tree of the high-level guide.
 
 pub mod bfs;
+#[cfg(any(feature = "wgpu", feature = "cuda", feature = "rocm"))]
+pub mod cube;
 pub mod filter;
 pub mod mst;
 pub mod op;

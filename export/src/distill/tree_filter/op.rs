@@ -2,11 +2,12 @@
 //!
 //! The extension trait [`TreeFilterBackend`] is implemented for the `Flex` CPU backend, for
 //! Burn's CubeCL backend (`Cube`: wgpu, CUDA, ROCm; cargo features `wgpu`, `cuda`, `rocm`) and
-//! for `Autodiff` over any backend that implements it. All run the CPU kernels of
-//! [`super::filter`]: the inputs are read back to the host and the result uploaded, which on a
-//! GPU costs one synchronisation per filter (the sweeps are sequential along the tree; a device
-//! kernel for them is not written yet). The autodiff implementation records a backward step
-//! that returns gradients for the features and for the edge distances.
+//! for `Autodiff` over any backend that implements it. Flex runs the host passes of
+//! [`super::filter`]; Cube runs the same passes as CubeCL kernels on the device
+//! ([`super::cube`]: only the tree, built on the host, is uploaded), for `f32` inputs, and
+//! other precisions through the host. The autodiff implementation records a backward step
+//! that calls the backend's [`TreeFilterBackend::tree_filter_backward`] for the gradients of
+//! the features and of the edge distances.
 
 use std::sync::Arc;
 
@@ -16,7 +17,7 @@ use burn::backend::autodiff::grads::Gradients;
 use burn::backend::autodiff::ops::{Backward, Ops, OpsKind};
 use burn::backend::autodiff::Autodiff;
 use burn::backend::tensor::FloatTensor;
-use burn::backend::{backend_extension, Backend, BackendTypes, Flex, TensorMetadata};
+use burn::backend::{backend_extension, AutodiffBackend, Backend, BackendTypes, Flex, TensorMetadata};
 use burn::tensor::{read_sync, DType, TensorData};
 
 use super::bfs::BfsTree;
@@ -51,7 +52,12 @@ impl TreeSet {
 }
 
 /// The tree filter as a backend operation.
-#[backend_extension(Flex, Cube: cfg(any(feature = "wgpu", feature = "cuda", feature = "rocm")), Autodiff)]
+#[backend_extension(
+    Flex,
+    Cube: cfg(any(feature = "wgpu", feature = "cuda", feature = "rocm")),
+    Fusion: cfg(any(feature = "wgpu", feature = "cuda", feature = "rocm")),
+    Autodiff
+)]
 pub trait TreeFilterBackend: Backend {
     /// Filters `features` along one spanning tree per batch item.
     ///
@@ -59,11 +65,26 @@ pub trait TreeFilterBackend: Backend {
     /// - `features`: `[B, C, N]`, `N = rows * cols` cells in row-major order
     /// - `edge_dist`: `[B, E]`, distances of the grid edges in canonical order
     /// - output: `[B, C, N]`
+    #[fusion(dtype = features, shape = features)]
     fn tree_filter(
         features: FloatTensor<Self>,
         edge_dist: FloatTensor<Self>,
         trees: TreeSet,
     ) -> FloatTensor<Self>;
+
+    /// The gradients of [`tree_filter`](Self::tree_filter): `(dL/d features, dL/d edge_dist)`
+    /// given `dL/d output`.
+    ///
+    /// # Shapes
+    /// - `features`, `grad_out`: `[B, C, N]`; `edge_dist`: `[B, E]`
+    /// - output: `([B, C, N], [B, E])`; edges off the trees get 0
+    #[fusion(meta = |features, edge_dist, _grad_out, _trees| (features.clone(), edge_dist.clone()))]
+    fn tree_filter_backward(
+        features: FloatTensor<Self>,
+        edge_dist: FloatTensor<Self>,
+        grad_out: FloatTensor<Self>,
+        trees: TreeSet,
+    ) -> (FloatTensor<Self>, FloatTensor<Self>);
 }
 
 /// Reads a float primitive of any backend into host `f32` values with its shape and dtype.
@@ -133,16 +154,43 @@ impl TreeFilterBackend for Flex {
     ) -> FloatTensor<Self> {
         forward_on::<Flex>(features, edge_dist, &trees)
     }
+
+    fn tree_filter_backward(
+        features: FloatTensor<Self>,
+        edge_dist: FloatTensor<Self>,
+        grad_out: FloatTensor<Self>,
+        trees: TreeSet,
+    ) -> (FloatTensor<Self>, FloatTensor<Self>) {
+        backward_on::<Flex>(features, edge_dist, grad_out, &trees)
+    }
 }
 
+/// Burn's CubeCL backend (wgpu, CUDA, ROCm) under its fusion layer, which defers to this.
 #[cfg(any(feature = "wgpu", feature = "cuda", feature = "rocm"))]
-impl TreeFilterBackend for burn::backend::Cube {
+impl TreeFilterBackend for burn_cubecl::CubeBackend {
     fn tree_filter(
         features: FloatTensor<Self>,
         edge_dist: FloatTensor<Self>,
         trees: TreeSet,
     ) -> FloatTensor<Self> {
-        forward_on::<Self>(features, edge_dist, &trees)
+        if super::cube::supports(&features, &edge_dist) {
+            super::cube::forward(features, edge_dist, &trees)
+        } else {
+            forward_on::<Self>(features, edge_dist, &trees)
+        }
+    }
+
+    fn tree_filter_backward(
+        features: FloatTensor<Self>,
+        edge_dist: FloatTensor<Self>,
+        grad_out: FloatTensor<Self>,
+        trees: TreeSet,
+    ) -> (FloatTensor<Self>, FloatTensor<Self>) {
+        if super::cube::supports(&features, &edge_dist) && grad_out.dtype() == DType::F32 {
+            super::cube::backward(features, edge_dist, grad_out, &trees)
+        } else {
+            backward_on::<Self>(features, edge_dist, grad_out, &trees)
+        }
     }
 }
 
@@ -150,14 +198,14 @@ impl TreeFilterBackend for burn::backend::Cube {
 #[derive(Debug)]
 struct TreeFilterBackward;
 
-impl<B: Backend> Backward<B, 2> for TreeFilterBackward {
+impl<B: TreeFilterBackend> Backward<B, 2> for TreeFilterBackward {
     type State = (FloatTensor<B>, FloatTensor<B>, TreeSet);
 
     fn backward(self, ops: Ops<Self::State, 2>, grads: &mut Gradients, _checkpointer: &mut Checkpointer) {
         let [node_x, node_d] = ops.parents;
         let grad = grads.consume::<B>(&ops.node);
         let (x, d, trees) = ops.state;
-        let (gx, gd) = backward_on::<B>(x, d, grad, &trees);
+        let (gx, gd) = B::tree_filter_backward(x, d, grad, trees);
         if let Some(node) = node_x {
             grads.register::<B>(node.id, gx);
         }
@@ -167,7 +215,7 @@ impl<B: Backend> Backward<B, 2> for TreeFilterBackward {
     }
 }
 
-impl<B: Backend, C: CheckpointStrategy> TreeFilterBackend for Autodiff<B, C> {
+impl<B: TreeFilterBackend, C: CheckpointStrategy> TreeFilterBackend for Autodiff<B, C> {
     fn tree_filter(
         features: FloatTensor<Self>,
         edge_dist: FloatTensor<Self>,
@@ -178,12 +226,28 @@ impl<B: Backend, C: CheckpointStrategy> TreeFilterBackend for Autodiff<B, C> {
             OpsKind::Tracked(prep) => {
                 let x = features.primitive().clone();
                 let d = edge_dist.primitive().clone();
-                let out = forward_on::<B>(x.clone(), d.clone(), &trees);
+                let out = B::tree_filter(x.clone(), d.clone(), trees.clone());
                 prep.finish((x, d, trees), out)
             }
             OpsKind::UnTracked(prep) => {
-                prep.finish(forward_on::<B>(features.into_primitive(), edge_dist.into_primitive(), &trees))
+                prep.finish(B::tree_filter(features.into_primitive(), edge_dist.into_primitive(), trees))
             }
         }
+    }
+
+    /// The gradients as constants (a second-order gradient through the filter is not recorded).
+    fn tree_filter_backward(
+        features: FloatTensor<Self>,
+        edge_dist: FloatTensor<Self>,
+        grad_out: FloatTensor<Self>,
+        trees: TreeSet,
+    ) -> (FloatTensor<Self>, FloatTensor<Self>) {
+        let (gx, gd) = B::tree_filter_backward(
+            features.into_primitive(),
+            edge_dist.into_primitive(),
+            grad_out.into_primitive(),
+            trees,
+        );
+        (Self::from_inner(gx), Self::from_inner(gd))
     }
 }
