@@ -129,6 +129,54 @@ fn normalise_kernel<F: Float, I: Numeric>(
     out[bc * n + v] = y[y_row + k] / y[z_row + k];
 }
 
+/// The adjoint of both sweeps of one channel (see `two_pass_adjoint` in [`super::filter`]).
+/// On entry `gy` holds `dL/dY` (consumed); adds `dL/dw` into `gw` and leaves `dL/dA` in `ga`.
+/// The offsets: of the item's tree rows (`t_base`), of its distances (`d_base`), of this
+/// channel's `A` and `Y` rows (`s_base`) and of its adjoint rows (`g_base`: `gy`, `ga`, `gw`);
+/// all rows in position order.
+#[allow(clippy::too_many_arguments)]
+#[cube]
+fn adjoint_sweeps<F: Float, I: Numeric>(
+    dist: &Tensor<F>,
+    parent: &Tensor<I>,
+    parent_edge: &Tensor<I>,
+    a: &Tensor<F>,
+    y: &Tensor<F>,
+    gy: &mut Tensor<F>,
+    ga: &mut Tensor<F>,
+    gw: &mut Tensor<F>,
+    t_base: usize,
+    d_base: usize,
+    s_base: usize,
+    g_base: usize,
+    n: usize,
+) {
+    // Adjoint of the root → leaf sweep, leaves first.
+    for i in 0..n {
+        let k = n - 1 - i;
+        let p = u32::cast_from(parent[t_base + k]) as usize;
+        let g = gy[g_base + k];
+        if p == k {
+            ga[g_base + k] = g;
+        } else {
+            let w = factor::<F, I>(dist, parent_edge, d_base, t_base, k);
+            gw[g_base + k] += g * (y[s_base + p] - (w + w) * a[s_base + k]);
+            ga[g_base + k] = (F::new(1.0_f32) - w * w) * g;
+            gy[g_base + p] += w * g;
+        }
+    }
+    // Adjoint of the leaf → root sweep, root first.
+    for k in 0..n {
+        let p = u32::cast_from(parent[t_base + k]) as usize;
+        if p != k {
+            let w = factor::<F, I>(dist, parent_edge, d_base, t_base, k);
+            let gp = ga[g_base + p];
+            gw[g_base + k] += gp * a[s_base + k];
+            ga[g_base + k] += w * gp;
+        }
+    }
+}
+
 /// The adjoint of both sweeps of one channel of the numerator. Writes `dL/dx` (node order),
 /// this channel's `dL/dw` and `dL/dZ` (position order).
 #[cube(launch)]
@@ -173,30 +221,7 @@ fn numerator_adjoint_kernel<F: Float, I: Numeric>(
         gz[g_base + k] = F::new(0.0_f32) - (g * y[s_base + k]) / (z * z);
         gw[g_base + k] = F::new(0.0_f32);
     }
-    // Adjoint of the root → leaf sweep, leaves first.
-    for i in 0..n {
-        let k = n - 1 - i;
-        let p = u32::cast_from(parent[t_base + k]) as usize;
-        let g = gy[g_base + k];
-        if p == k {
-            ga[g_base + k] = g;
-        } else {
-            let w = factor::<F, I>(dist, parent_edge, d_base, t_base, k);
-            gw[g_base + k] += g * (y[s_base + p] - (w + w) * a[s_base + k]);
-            ga[g_base + k] = (F::new(1.0_f32) - w * w) * g;
-            gy[g_base + p] += w * g;
-        }
-    }
-    // Adjoint of the leaf → root sweep, root first.
-    for k in 0..n {
-        let p = u32::cast_from(parent[t_base + k]) as usize;
-        if p != k {
-            let w = factor::<F, I>(dist, parent_edge, d_base, t_base, k);
-            let gp = ga[g_base + p];
-            gw[g_base + k] += gp * a[s_base + k];
-            ga[g_base + k] += w * gp;
-        }
-    }
+    adjoint_sweeps::<F, I>(dist, parent, parent_edge, a, y, gy, ga, gw, t_base, d_base, s_base, g_base, n);
     for k in 0..n {
         let v = u32::cast_from(order[t_base + k]) as usize;
         gx[g_base + v] = ga[g_base + k];
@@ -232,28 +257,7 @@ fn denominator_adjoint_kernel<F: Float, I: Numeric>(
     let t_base = b * n;
     let d_base = b * edges as usize;
     let z_base = (b * (cc + 1) + cc) * n;
-    for i in 0..n {
-        let k = n - 1 - i;
-        let p = u32::cast_from(parent[t_base + k]) as usize;
-        let g = gz[t_base + k];
-        if p == k {
-            ga[t_base + k] = g;
-        } else {
-            let w = factor::<F, I>(dist, parent_edge, d_base, t_base, k);
-            gw[t_base + k] += g * (y[z_base + p] - (w + w) * a[z_base + k]);
-            ga[t_base + k] = (F::new(1.0_f32) - w * w) * g;
-            gz[t_base + p] += w * g;
-        }
-    }
-    for k in 0..n {
-        let p = u32::cast_from(parent[t_base + k]) as usize;
-        if p != k {
-            let w = factor::<F, I>(dist, parent_edge, d_base, t_base, k);
-            let gp = ga[t_base + p];
-            gw[t_base + k] += gp * a[z_base + k];
-            ga[t_base + k] += w * gp;
-        }
-    }
+    adjoint_sweeps::<F, I>(dist, parent, parent_edge, a, y, gz, ga, gw, t_base, d_base, z_base, t_base, n);
     for k in 0..n {
         let p = u32::cast_from(parent[t_base + k]) as usize;
         if p != k {
