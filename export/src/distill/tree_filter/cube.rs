@@ -327,10 +327,9 @@ fn sweeps(x: &CubeTensor, dist: &CubeTensor, t: &DeviceTrees, dims: [usize; 4]) 
     (a, y)
 }
 
-/// Whether the kernels run this input: `f32` features and distances (other precisions take
-/// the host path).
-pub fn supports(features: &CubeTensor, edge_dist: &CubeTensor) -> bool {
-    features.dtype == DType::F32 && edge_dist.dtype == DType::F32
+/// Whether the kernels run these inputs: all `f32` (other precisions take the host path).
+pub fn supports(inputs: &[&CubeTensor]) -> bool {
+    inputs.iter().all(|t| t.dtype == DType::F32)
 }
 
 /// The shape of a call: `[B, C, N, E]`.
@@ -412,11 +411,10 @@ pub fn backward(
     );
     // Σ over the channels (Burn's reduction), [B, 1, N] → [B, N].
     let sum_channels = |t: CubeTensor| {
-        let summed = into_contiguous(CubeBackend::float_sum_dim(t, 1));
-        CubeBackend::float_reshape(summed, Shape::new([b, n]))
+        into_contiguous(CubeBackend::float_reshape(CubeBackend::float_sum_dim(t, 1), Shape::new([b, n])))
     };
-    let gw = into_contiguous(sum_channels(gw_c));
-    let gz = into_contiguous(sum_channels(gz_c));
+    let gw = sum_channels(gw_c);
+    let gz = sum_channels(gz_c);
     let ga1 = empty_device_dtype(x.client.clone(), x.device.clone(), Shape::new([b, n]), x.dtype);
     let gd = zeros_client(x.client.clone(), x.device.clone(), Shape::new([b, e]), x.dtype);
     denominator_adjoint_kernel::launch(

@@ -173,7 +173,7 @@ impl TreeFilterBackend for burn_cubecl::CubeBackend {
         edge_dist: FloatTensor<Self>,
         trees: TreeSet,
     ) -> FloatTensor<Self> {
-        if super::cube::supports(&features, &edge_dist) {
+        if super::cube::supports(&[&features, &edge_dist]) {
             super::cube::forward(features, edge_dist, &trees)
         } else {
             forward_on::<Self>(features, edge_dist, &trees)
@@ -186,7 +186,7 @@ impl TreeFilterBackend for burn_cubecl::CubeBackend {
         grad_out: FloatTensor<Self>,
         trees: TreeSet,
     ) -> (FloatTensor<Self>, FloatTensor<Self>) {
-        if super::cube::supports(&features, &edge_dist) && grad_out.dtype() == DType::F32 {
+        if super::cube::supports(&[&features, &edge_dist, &grad_out]) {
             super::cube::backward(features, edge_dist, grad_out, &trees)
         } else {
             backward_on::<Self>(features, edge_dist, grad_out, &trees)
