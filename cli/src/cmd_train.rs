@@ -7,6 +7,7 @@ use std::time::Instant;
 use clap::Args;
 use lidar2map::{Error, Result};
 use lidar2map_export::data::source::Dataset;
+use lidar2map_export::model::precision::Precision;
 use lidar2map_export::train::bench::bench_steps;
 use lidar2map_export::train::summary::summarize;
 use lidar2map_export::train::{
@@ -79,6 +80,10 @@ pub struct TrainArgs {
     /// per second split into data, forward, backward and optimiser; trains nothing to disk.
     #[arg(long, value_name = "K")]
     pub bench_steps: Option<usize>,
+    /// The dtype the convolutions compute in: f32 (default), f16 (with dynamic loss scaling) or
+    /// bf16; weights, batch norms, losses and the optimiser stay f32 (mixed precision).
+    #[arg(long)]
+    pub precision: Option<String>,
 }
 
 /// The configuration the arguments name, with their overrides applied.
@@ -111,6 +116,9 @@ pub fn resolve_config(args: &TrainArgs) -> Result<TrainConfig> {
     }
     if let Some(n) = args.batch {
         config.batch_size = n;
+    }
+    if let Some(p) = &args.precision {
+        config.precision = Precision::parse(p)?;
     }
     if let Some(run) = &args.teacher_from {
         config.frozen_teacher = Some(frozen_teacher_path(run)?);
@@ -210,5 +218,14 @@ pub fn run(args: &TrainArgs) -> Result<()> {
             .unwrap_or_else(|| "n/a (no validation scene)".into()),
         outcome.checkpoint.display()
     );
+    if outcome.config.precision.scales_loss() {
+        let scale = &outcome.model.loss_scale;
+        println!(
+            "precision {}: {} steps skipped on overflowing gradients, loss scale now {}",
+            outcome.config.precision.name(),
+            scale.skipped_steps(),
+            scale.factor()
+        );
+    }
     Ok(())
 }

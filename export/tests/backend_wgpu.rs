@@ -1,7 +1,8 @@
 //! Training on a second backend: Burn's wgpu backend (over Vulkan; Mesa's lavapipe on a machine
 //! without a GPU, as in CI) against Flex, on the tiny world of `common`. The student's forward,
 //! the tree filter's forward and gradients (its CubeCL kernels against Flex's host passes),
-//! three training steps, and a checkpoint written on wgpu resumed on Flex.
+//! three training steps, a checkpoint written on wgpu resumed on Flex, and mixed precision
+//! (computed as on Flex where the adapter has the type, refused by name where it does not).
 //!
 //! Part of `./dev.sh test` (CI), which builds it with the crate's `wgpu` feature after the
 //! default build's tests; `./dev.sh test-wgpu` runs it alone (about 90 s over lavapipe on 2
@@ -12,10 +13,13 @@
 mod common;
 
 use common::{all_params, config, dataset};
+use lidar2map_export::burn::module::{Module, ModuleVisitor, Param};
+use lidar2map_export::burn::optim::GradientsParams;
 use lidar2map_export::burn::prelude::Device;
-use lidar2map_export::burn::tensor::{Tensor, TensorData};
+use lidar2map_export::burn::tensor::{DType, Tensor, TensorData};
 use lidar2map_export::distill::tree_filter::{affinity, FilterGuide};
 use lidar2map_export::model::init::SplitMix64;
+use lidar2map_export::model::precision::Precision;
 use lidar2map_export::train::checkpoint::load_checkpoint;
 use lidar2map_export::train::step::{forward_loss, optimizer, train_step, Batch};
 use lidar2map_export::train::{train, PreparedSample, RunOptions, TrainDevice, TrainModel};
@@ -190,6 +194,87 @@ fn three_training_steps_match_flex_and_a_wgpu_checkpoint_resumes_on_flex() {
     let resumed = train(&short, &data, &options("flex", true, Some(5))).unwrap();
     assert_eq!(resumed.state.step, 5);
     assert_eq!(resumed.state.validations.first().map(|v| v.step), Some(3));
+}
+
+/// Every parameter gradient of `model` in `grads`, in module order, as `f32` (the dtype is
+/// asserted: the master weights' gradients are `f32` whatever the compute precision).
+fn gradients_of(model: &TrainModel, grads: &GradientsParams) -> Vec<f32> {
+    struct Flatten<'a>(&'a GradientsParams, Vec<f32>);
+    impl ModuleVisitor for Flatten<'_> {
+        fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+            if let Some(g) = self.0.get::<D>(param.id) {
+                assert_eq!(g.dtype(), DType::F32, "a gradient of {:?}", param.id);
+                self.1.extend(g.into_data().iter::<f32>());
+            }
+        }
+    }
+    let mut f = Flatten(grads, Vec::new());
+    model.visit(&mut f);
+    assert!(f.1.len() > 1000, "{} gradient values", f.1.len());
+    f.1
+}
+
+fn cosine(a: &[f32], b: &[f32]) -> f64 {
+    assert_eq!(a.len(), b.len());
+    let dot: f64 = a.iter().zip(b).map(|(x, y)| f64::from(*x) * f64::from(*y)).sum();
+    let norm = |v: &[f32]| v.iter().map(|x| f64::from(*x).powi(2)).sum::<f64>().sqrt();
+    dot / (norm(a) * norm(b))
+}
+
+#[test]
+fn mixed_precision_computes_on_wgpu_as_on_flex_or_is_refused_by_name() {
+    let config = config();
+    let data = dataset(&config);
+    let loss = config.effective_loss().init();
+    let samples: Vec<&PreparedSample> = data.train.iter().take(2).collect();
+    let gpu = wgpu();
+    for precision in [Precision::F16, Precision::Bf16] {
+        match precision.check_device(&gpu, "wgpu") {
+            Err(e) => {
+                let message = e.to_string();
+                println!("{}: refused on this adapter: {message}", precision.name());
+                assert!(
+                    message.contains("does not compute in") && message.contains("--precision f32"),
+                    "{message}"
+                );
+            }
+            Ok(()) => {
+                // The loss and its gradient in `precision` (one forward and backward: each new
+                // dtype costs lavapipe its own shader compilations and autotuning).
+                let run = |device: Device| {
+                    let device = device.autodiff();
+                    let mut model = TrainModel::init(&config, &device).unwrap();
+                    model.precision = precision;
+                    let batch = Batch::new(&samples, &data.layout, &device).unwrap();
+                    let total = forward_loss(&model, &batch, &loss).unwrap().total;
+                    let value = total.clone().into_scalar::<f32>();
+                    let grads = GradientsParams::from_grads(total.backward(), &model);
+                    (value, gradients_of(&model, &grads))
+                };
+                let ((lf, gf), (lg, gg)) = (run(Device::flex()), run(wgpu()));
+                let cos = cosine(&gf, &gg);
+                println!(
+                    "{}: loss flex {lf}, wgpu {lg}; gradient cosine {cos:.5} over {} values",
+                    precision.name(),
+                    gf.len()
+                );
+                assert!(
+                    (lf - lg).abs() <= 1e-2 * lf.abs(),
+                    "{}: loss flex {lf} vs wgpu {lg}",
+                    precision.name()
+                );
+                assert!(
+                    gg.iter().all(|v| v.is_finite()),
+                    "{}: a gradient on wgpu is not finite",
+                    precision.name()
+                );
+                // Measured over lavapipe: f16 loss 214.104 against Flex's 214.579 (2.2e-3),
+                // gradient cosine 0.930 (the two backends round f16 differently; Flex's f16
+                // gradient against its own f32 one: 0.992); bf16 refused (WGSL has no bf16).
+                assert!(cos >= 0.8, "{}: gradient cosine {cos} between flex and wgpu", precision.name());
+            }
+        }
+    }
 }
 
 #[test]

@@ -50,7 +50,7 @@ impl ConvBn {
     /// - `x`: `[batch, channels_in, height, width]`
     /// - output: `[batch, channels_out, ceil(height / stride), ceil(width / stride)]`
     pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
-        self.bn.forward(self.conv.forward(x))
+        self.bn.forward(crate::model::precision::conv2d(&self.conv, x))
     }
 
     /// Convolution, batch norm, then ReLU.

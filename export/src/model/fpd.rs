@@ -112,7 +112,7 @@ impl Fpd {
             upsampled.push(resize_bilinear(x.clone(), [self.rows, self.cols], Corners::Aligned));
         }
         let head = self.head2.forward_relu(self.head1.forward_relu(Tensor::cat(upsampled, 1)));
-        FpdOutput { levels, logits: self.classifier.forward(head) }
+        FpdOutput { levels, logits: crate::model::precision::conv2d(&self.classifier, head) }
     }
 }
 

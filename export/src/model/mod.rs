@@ -6,6 +6,7 @@ pub mod init;
 pub mod macs;
 pub mod params;
 pub mod pillar_net;
+pub mod precision;
 pub mod resize;
 pub mod student;
 

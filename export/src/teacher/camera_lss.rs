@@ -93,7 +93,7 @@ impl CameraLss {
             )));
         }
         let (d, cc) = (self.depth_bins, self.bev_channels);
-        let out = self.depthnet.forward(features);
+        let out = crate::model::precision::conv2d(&self.depthnet, features);
         let depth = softmax(out.clone().narrow(1, 0, d), 1); // [BN, D, h, w]
         let context = out.narrow(1, d, cc); // [BN, C, h, w]
         let lifted: Tensor<5> = depth.unsqueeze_dim::<5>(1) * context.unsqueeze_dim::<5>(2); // [BN, C, D, h, w]

@@ -98,7 +98,7 @@ impl ConvBn {
     /// # Shapes
     /// - `x`: `[N, C_in, H, W]` → `[N, C_out, H / s, W / s]`
     fn forward(&self, x: Tensor<4>) -> Tensor<4> {
-        self.bn.forward(self.conv.forward(x))
+        self.bn.forward(crate::model::precision::conv2d(&self.conv, x))
     }
 }
 
@@ -140,7 +140,7 @@ impl BasicBlock {
     /// - `x`: `[N, C_in, H, W]` → `[N, C_out, H / s, W / s]`
     fn forward(&self, x: Tensor<4>) -> Tensor<4> {
         let identity = match &self.shortcut {
-            Some(p) => p.bn.forward(p.conv.forward(x.clone())),
+            Some(p) => p.bn.forward(crate::model::precision::conv2d(&p.conv, x.clone())),
             None => x.clone(),
         };
         let y = self.conv2.forward(self.relu.forward(self.conv1.forward(x)));

@@ -7,6 +7,7 @@
 //! out = s3 + camera
 //! ```
 
+use crate::model::precision::conv2d;
 use burn::config::Config;
 use burn::module::Module;
 use burn::nn::conv::{Conv2d, Conv2dConfig};
@@ -111,12 +112,12 @@ impl Pgf2m {
             )));
         }
         let s1 = self.fuse_bn.forward(
-            self.leaky.forward(self.fuse.forward(Tensor::cat(vec![camera_bev.clone(), lidar_bev], 1))),
+            self.leaky.forward(conv2d(&self.fuse, Tensor::cat(vec![camera_bev.clone(), lidar_bev], 1))),
         );
         let pos = position_channels(b, h, w, &s1.device());
         let s2 = self
             .position_bn
-            .forward(self.leaky.forward(self.position.forward(Tensor::cat(vec![s1, pos], 1))));
+            .forward(self.leaky.forward(conv2d(&self.position, Tensor::cat(vec![s1, pos], 1))));
         let pooled: Tensor<2> = adaptive_avg_pool2d(s2.clone(), [1, 1]).reshape([b, cc]);
         let attention =
             sigmoid(self.attention_fc2.forward(self.relu.forward(self.attention_fc1.forward(pooled))));

@@ -12,6 +12,8 @@ use std::time::{Duration, Instant};
 
 use lidar2map::{Error, Result};
 
+use crate::model::precision::Precision;
+
 use super::config::TrainConfig;
 use super::dataset::PreparedSet;
 use super::loader::{LoadPlan, Prefetch, PREFETCH_STEPS};
@@ -27,6 +29,8 @@ pub struct BenchReport {
     pub steps: usize,
     /// Frames per step.
     pub batch_size: usize,
+    /// The convolutions' compute precision ([`TrainConfig::precision`]).
+    pub precision: Precision,
     /// The warm-up step, whole.
     pub warm_up: Duration,
     /// The training thread's data time, summed over the timed steps: waiting for the data
@@ -57,10 +61,11 @@ impl BenchReport {
         let per_step = |d: Duration| d.as_secs_f64() / self.steps.max(1) as f64;
         let share = |d: Duration| 100.0 * d.as_secs_f64() / self.total().as_secs_f64().max(1e-12);
         let mut out = format!(
-            "{} timed steps of batch {} on {} (after a warm-up step of {:.2} s)\n",
+            "{} timed steps of batch {} on {}, precision {} (after a warm-up step of {:.2} s)\n",
             self.steps,
             self.batch_size,
             self.devices,
+            self.precision.name(),
             self.warm_up.as_secs_f64()
         );
         out.push_str(&format!("{:<10} {:>10} {:>7}\n", "phase", "s/step", "share"));
@@ -101,6 +106,7 @@ pub fn bench_steps(
     }
     config.validate()?;
     let replicas = devices.open()?;
+    replicas.check_precision(config.precision)?;
     let mut model = TrainModel::init(config, replicas.main())?;
     let mut optim = optimizer(config);
     let loss = config.effective_loss().init();
@@ -109,6 +115,7 @@ pub fn bench_steps(
         devices: devices.clone(),
         steps,
         batch_size: config.batch_size,
+        precision: config.precision,
         warm_up: Duration::ZERO,
         data: Duration::ZERO,
         assembly: Duration::ZERO,

@@ -10,6 +10,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::distill::losses::DistillLossConfig;
 use crate::model::fpd::FpdConfig;
+use crate::model::precision::Precision;
 use crate::model::{StudentConfig, StudentWidths};
 use crate::teacher::{CameraLssConfig, FrustumConfig, ImageEncoderConfig, TeacherConfig};
 
@@ -150,6 +151,13 @@ pub struct TrainConfig {
     /// trains with the student. See [`super::step::FrozenTeacher`].
     #[config(default = "None")]
     pub frozen_teacher: Option<String>,
+    /// The dtype the convolutions compute in during training (`train --precision`): `f32`
+    /// (default), or mixed precision, `f16` (with dynamic loss scaling) or `bf16`, with `f32`
+    /// master weights, batch norms and losses. See [`crate::model::precision`].
+    /// (Absent from the configurations written before it: [`TrainConfig::load_checked`] reads
+    /// those as `f32`.)
+    #[config(default = "Precision::F32")]
+    pub precision: Precision,
 }
 
 /// Names accepted by [`TrainConfig::preset`]: the student presets' names
@@ -402,8 +410,13 @@ impl TrainConfig {
     /// Reads a configuration saved by [`TrainConfig::save_checked`] and validates it.
     pub fn load_checked(path: &Path) -> Result<Self> {
         let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
-        let config: TrainConfig = serde_json::from_str(&text)
-            .map_err(|e| Error::format(path, format!("training config JSON: {e}")))?;
+        let bad = |e: serde_json::Error| Error::format(path, format!("training config JSON: {e}"));
+        let mut json: serde_json::Value = serde_json::from_str(&text).map_err(bad)?;
+        // A configuration written before `precision` existed trained in f32.
+        if let Some(fields) = json.as_object_mut() {
+            fields.entry("precision").or_insert_with(|| Precision::F32.name().into());
+        }
+        let config: TrainConfig = serde_json::from_value(json).map_err(bad)?;
         config.validate()?;
         Ok(config)
     }
@@ -455,6 +468,25 @@ mod tests {
         }
         let e = TrainConfig::preset("big").unwrap_err().to_string();
         assert!(e.contains("big") && e.contains("cpu_demo"), "{e}");
+    }
+
+    #[test]
+    fn a_configuration_from_before_precision_loads_as_f32_and_precision_round_trips() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("train.config.json");
+        let mut json = serde_json::to_value(TrainConfig::cpu_demo()).unwrap();
+        json.as_object_mut().unwrap().remove("precision").unwrap();
+        std::fs::write(&path, json.to_string()).unwrap();
+        assert_eq!(TrainConfig::load_checked(&path).unwrap().precision, Precision::F32);
+        let mut config = TrainConfig::cpu_demo();
+        config.precision = Precision::Bf16;
+        config.save_checked(&path).unwrap();
+        assert!(std::fs::read_to_string(&path).unwrap().contains("\"precision\": \"bf16\""));
+        assert_eq!(TrainConfig::load_checked(&path).unwrap().precision, Precision::Bf16);
+        std::fs::write(&path, std::fs::read_to_string(&path).unwrap().replace("\"bf16\"", "\"fp8\""))
+            .unwrap();
+        let e = TrainConfig::load_checked(&path).unwrap_err().to_string();
+        assert!(e.contains("train.config.json") && e.contains("fp8"), "{e}");
     }
 
     #[test]

@@ -32,11 +32,14 @@ use burn::prelude::*;
 use lidar2map::{Error, Result};
 
 use crate::distill::losses::DistillLoss;
+use crate::model::precision::Precision;
 
 use super::dataset::{PreparedSample, SampleLayout};
 use super::device::TrainDevice;
 use super::loader::HostBatch;
-use super::step::{forward_loss, timed_train_step, Batch, PhaseTimes, StepLosses, TrainModel};
+use super::step::{
+    apply_gradients, forward_loss, timed_train_step, Batch, PhaseTimes, StepLosses, TrainModel,
+};
 
 /// The devices a run trains on: one, or several of one backend for data-parallel training.
 #[derive(Clone, Debug, PartialEq, Eq, Hash)]
@@ -150,6 +153,16 @@ impl Replicas {
         Ok(Self { names, devices })
     }
 
+    /// Refuses a mixed `precision` that one of the devices cannot compute in
+    /// ([`Precision::check_device`]).
+    pub fn check_precision(&self, precision: Precision) -> Result<()> {
+        self.names
+            .as_slice()
+            .iter()
+            .zip(&self.devices)
+            .try_for_each(|(name, device)| precision.check_device(device, &name.to_string()))
+    }
+
     /// The device names.
     pub fn names(&self) -> &TrainDevices {
         &self.names
@@ -252,7 +265,7 @@ impl Replicas {
                             )));
                         }
                         let forward = start.elapsed();
-                        let grads = (terms.total * weight).backward();
+                        let grads = (terms.total * (weight * replica.loss_scale_factor())).backward();
                         let grads = GradientsParams::from_grads(grads, &replica).to_device(main, &replica);
                         Ok((grads, losses.scaled(weight as f32), forward))
                     })
@@ -300,7 +313,7 @@ impl Replicas {
             self.sync()?;
         }
         let backwarded = Instant::now();
-        let model = optim.step(lr, model, grads);
+        let model = apply_gradients(model, optim, grads, lr)?;
         if sync {
             self.sync()?;
         }

@@ -258,6 +258,7 @@ pub fn train(config: &TrainConfig, data: &PreparedSet, options: &RunOptions) -> 
         state.total_steps = steps;
     }
     let shards = replicas.shards(config.batch_size)?;
+    replicas.check_precision(config.precision)?;
     config.save_checked(&run_dir.join(CONFIG_FILE))?;
     let csv_path = run_dir.join("losses.csv");
     write_csv(&csv_path, &read_csv(&csv_path, Some(state.step)).unwrap_or_default())?;

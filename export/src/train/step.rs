@@ -12,6 +12,7 @@ use lidar2map::{Error, Result};
 use crate::distill::losses::{BranchOutput, DistillLoss, LossTerms};
 use crate::model::fpd::Fpd;
 use crate::model::init::reinit_deterministic;
+use crate::model::precision::{autocast, LossScale, Precision};
 use crate::model::Student;
 use crate::teacher::{SplatIndex, Teacher};
 
@@ -31,6 +32,14 @@ pub struct TrainModel {
     /// not in the checkpoints (reloaded from its run), not moved by `fork`.
     #[module(skip)]
     pub frozen_teacher: Option<FrozenTeacher>,
+    /// The precision the convolutions of a training step compute in
+    /// ([`TrainConfig::precision`]); the parameters stay `f32`.
+    #[module(skip)]
+    pub precision: Precision,
+    /// The dynamic loss scale of `f16` training (not checkpointed: a resumed run starts again
+    /// at [`LossScale::INITIAL`]).
+    #[module(skip)]
+    pub loss_scale: LossScale,
 }
 
 impl TrainModel {
@@ -48,8 +57,14 @@ impl TrainModel {
         } else {
             None
         };
-        Ok(reinit_deterministic(TrainModel { student, teacher, frozen_teacher: None }, config.seed)
-            .with_frozen_teacher(frozen_teacher))
+        let model = TrainModel {
+            student,
+            teacher,
+            frozen_teacher: None,
+            precision: config.precision,
+            loss_scale: LossScale::new(),
+        };
+        Ok(reinit_deterministic(model, config.seed).with_frozen_teacher(frozen_teacher))
     }
 
     fn with_frozen_teacher(mut self, frozen: Option<FrozenTeacher>) -> Self {
@@ -258,7 +273,13 @@ impl StepLosses {
 ///
 /// The feature-distillation levels are the BEV-FPD input, stem and stages of each branch,
 /// resized to the layer3 resolution (the last stage's with fewer than 3 layers).
+///
+/// The convolutions compute in the model's [`Precision`] ([`autocast`]).
 pub fn forward_loss(model: &TrainModel, batch: &Batch, loss: &DistillLoss) -> Result<LossTerms> {
+    autocast(model.precision, || forward_loss_f32_graph(model, batch, loss))
+}
+
+fn forward_loss_f32_graph(model: &TrainModel, batch: &Batch, loss: &DistillLoss) -> Result<LossTerms> {
     let s = model.student.forward_with_features(
         batch.point_features.clone(),
         batch.cell_index.clone(),
@@ -279,6 +300,65 @@ pub fn forward_loss(model: &TrainModel, batch: &Batch, loss: &DistillLoss) -> Re
         (None, None) => None,
     };
     loss.forward(&student, teacher.as_ref(), &batch.labels, Some(s.pillar_bev), kd_size)
+}
+
+impl TrainModel {
+    /// The factor the loss is multiplied by before the backward: the loss scale in `f16`,
+    /// else 1.
+    pub fn loss_scale_factor(&self) -> f64 {
+        if self.precision.scales_loss() {
+            f64::from(self.loss_scale.factor())
+        } else {
+            1.0
+        }
+    }
+}
+
+/// The Adam update with `grads`, the gradients of the loss times
+/// [`TrainModel::loss_scale_factor`]. In `f16` they are divided by the factor first; if any is
+/// not finite the update is skipped (the model comes back unchanged) and the scale halves.
+pub fn apply_gradients(
+    mut model: TrainModel,
+    optim: &mut ModuleOptimizer,
+    mut grads: GradientsParams,
+    lr: f64,
+) -> Result<TrainModel> {
+    if model.precision.scales_loss() {
+        let finite = unscale_gradients(&model, &mut grads, model.loss_scale.factor())?;
+        if !model.loss_scale.update(finite) {
+            return Ok(model);
+        }
+    }
+    Ok(optim.step(lr, model, grads))
+}
+
+/// Divides every gradient of `model`'s parameters in `grads` by `factor`; returns whether all
+/// of them are finite (one read-back for the whole model).
+fn unscale_gradients(model: &TrainModel, grads: &mut GradientsParams, factor: f32) -> Result<bool> {
+    struct Unscale<'a> {
+        grads: &'a mut GradientsParams,
+        inverse: f32,
+        magnitude: Option<Tensor<1>>,
+    }
+    impl burn::module::ModuleVisitor for Unscale<'_> {
+        fn visit_float<const D: usize>(&mut self, param: &burn::module::Param<Tensor<D>>) {
+            if let Some(g) = self.grads.remove::<D>(param.id) {
+                let g = g.mul_scalar(self.inverse);
+                let m = g.clone().abs().sum();
+                self.magnitude = Some(match self.magnitude.take() {
+                    Some(acc) => {
+                        let device = acc.device();
+                        acc + m.to_device(&device)
+                    }
+                    None => m,
+                });
+                self.grads.register(param.id, g);
+            }
+        }
+    }
+    let mut visitor = Unscale { grads, inverse: 1.0 / factor, magnitude: None };
+    model.visit(&mut visitor);
+    Ok(visitor.magnitude.is_none_or(|m| m.into_scalar::<f32>().is_finite()))
 }
 
 /// Wall-clock time of the phases of one step (see [`timed_train_step`]).
@@ -330,11 +410,11 @@ pub fn timed_train_step(
         return Err(Error::Internal(format!("training loss is not finite: {losses:?}")));
     }
     let forwarded = Instant::now();
-    let grads = terms.total.backward();
+    let grads = (terms.total * model.loss_scale_factor()).backward();
     let grads = GradientsParams::from_grads(grads, &model);
     sync()?;
     let backwarded = Instant::now();
-    let model = optim.step(lr, model, grads);
+    let model = apply_gradients(model, optim, grads, lr)?;
     sync()?;
     let times = PhaseTimes {
         forward: forwarded - start,
