@@ -1,6 +1,7 @@
 //! The student network (Burn): pillar encoder, BEV-FPD and their configuration.
 
 pub mod conv_bn;
+pub mod conv_train;
 pub mod fpd;
 pub mod init;
 pub mod macs;

@@ -16,11 +16,12 @@ use std::cell::Cell;
 use burn::nn::conv::Conv2d;
 use burn::nn::PaddingConfig2d;
 use burn::prelude::*;
-use burn::tensor::module::conv2d as conv2d_op;
 use burn::tensor::ops::ConvOptions;
 use burn::tensor::FloatDType;
 use lidar2map::{Error, Result};
 use serde::{Deserialize, Serialize};
+
+use super::conv_train;
 
 /// The dtype the convolutions of a training step compute in.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
@@ -109,9 +110,10 @@ pub fn current() -> Precision {
     COMPUTE.with(Cell::get)
 }
 
-/// `conv.forward(x)` in the current [`autocast`] precision: in `f32` exactly Burn's
+/// `conv.forward(x)` in the current [`autocast`] precision: in `f32` Burn's
 /// [`Conv2d::forward`]; otherwise input, weight and bias cast to the compute dtype and the
 /// output cast back to `f32`. A convolution with `Same` padding (none of ours) stays `f32`.
+/// In training on Flex the weight gradient is computed by GEMMs ([`super::conv_train`]).
 ///
 /// # Shapes
 /// - `x`: `[batch, channels_in, height, width]`
@@ -122,17 +124,15 @@ pub fn conv2d(conv: &Conv2d, x: Tensor<4>) -> Tensor<4> {
         PaddingConfig2d::Valid => [(0, 0), (0, 0)],
         PaddingConfig2d::Same => return conv.forward(x),
     };
-    let Some(dtype) = current().compute_dtype() else {
-        return conv.forward(x);
-    };
     let options = ConvOptions::new_with_padding(conv.stride, padding, conv.dilation, conv.groups);
-    conv2d_op(
-        x.cast(dtype),
-        conv.weight.val().cast(dtype),
-        conv.bias.as_ref().map(|b| b.val().cast(dtype)),
-        options,
-    )
-    .cast(FloatDType::F32)
+    let (weight, bias) = (conv.weight.val(), conv.bias.as_ref().map(|b| b.val()));
+    match current().compute_dtype() {
+        None => conv_train::conv2d(x, weight, bias, options),
+        Some(dtype) => {
+            conv_train::conv2d(x.cast(dtype), weight.cast(dtype), bias.map(|b| b.cast(dtype)), options)
+                .cast(FloatDType::F32)
+        }
+    }
 }
 
 /// Dynamic loss scaling for `f16`: the loss is multiplied by [`LossScale::factor`] before the
