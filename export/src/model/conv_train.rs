@@ -33,8 +33,11 @@ pub trait ConvGemmGradBackend: Backend {
     /// # Shapes
     /// - `x`: `[B, C_in, H, W]`; `weight`: `[C_out, C_in, kh, kw]`
     /// - output: `[B, C_out, H_out, W_out]`
-    fn conv2d_gemm_grad(x: FloatTensor<Self>, weight: FloatTensor<Self>, options: ConvOptions<2>)
-        -> FloatTensor<Self>;
+    fn conv2d_gemm_grad(
+        x: FloatTensor<Self>,
+        weight: FloatTensor<Self>,
+        options: ConvOptions<2>,
+    ) -> FloatTensor<Self>;
 }
 
 impl ConvGemmGradBackend for Flex {
@@ -49,10 +52,18 @@ impl ConvGemmGradBackend for Flex {
 
 /// The output cells `[start, end)` along one axis whose input cell at kernel tap `tap` lies
 /// inside `0..size_in`, and that input cell for `start`.
-fn tap_range(tap: usize, size_in: usize, size_out: usize, stride: usize, pad: usize, dilation: usize) -> (usize, usize, usize) {
+fn tap_range(
+    tap: usize,
+    size_in: usize,
+    size_out: usize,
+    stride: usize,
+    pad: usize,
+    dilation: usize,
+) -> (usize, usize, usize) {
     let offset = tap * dilation;
     let start = if offset >= pad { 0 } else { (pad - offset).div_ceil(stride) };
-    let end = if size_in + pad <= offset { 0 } else { ((size_in - 1 + pad - offset) / stride + 1).min(size_out) };
+    let end =
+        if size_in + pad <= offset { 0 } else { ((size_in - 1 + pad - offset) / stride + 1).min(size_out) };
     let first_in = (start * stride + offset).saturating_sub(pad);
     (start, end.max(start), first_in)
 }
@@ -73,7 +84,8 @@ fn weight_grad_by_gemm<B: Backend>(
     let [_, _, kh, kw] = weight_shape.dims();
     let mut taps = Vec::with_capacity(kh * kw);
     for i in 0..kh {
-        let (oh0, oh1, ih0) = tap_range(i, h, h_out, options.stride[0], options.padding[0].0, options.dilation[0]);
+        let (oh0, oh1, ih0) =
+            tap_range(i, h, h_out, options.stride[0], options.padding[0].0, options.dilation[0]);
         for j in 0..kw {
             let (ow0, ow1, iw0) =
                 tap_range(j, w, w_out, options.stride[1], options.padding[1].0, options.dilation[1]);
@@ -87,9 +99,17 @@ fn weight_grad_by_gemm<B: Backend>(
             };
             let x_tap = B::float_slice(
                 x.clone(),
-                &[Slice::from(..), Slice::from(..), strided(ih0, nh, options.stride[0]), strided(iw0, nw, options.stride[1])],
+                &[
+                    Slice::from(..),
+                    Slice::from(..),
+                    strided(ih0, nh, options.stride[0]),
+                    strided(iw0, nw, options.stride[1]),
+                ],
             );
-            let g_tap = B::float_slice(grad.clone(), &[Slice::from(..), Slice::from(..), Slice::from(oh0..oh1), Slice::from(ow0..ow1)]);
+            let g_tap = B::float_slice(
+                grad.clone(),
+                &[Slice::from(..), Slice::from(..), Slice::from(oh0..oh1), Slice::from(ow0..ow1)],
+            );
             let x_tap = B::float_reshape(x_tap, Shape::new([batch, c_in, nh * nw]));
             let g_tap = B::float_reshape(g_tap, Shape::new([batch, c_out, nh * nw]));
             let per_frame = B::float_matmul(g_tap, B::float_swap_dims(x_tap, 1, 2));
@@ -145,13 +165,22 @@ impl<B: ConvGemmGradBackend, C: CheckpointStrategy> ConvGemmGradBackend for Auto
 /// # Shapes
 /// - `x`: `[B, C_in, H, W]`; `weight`: `[C_out, C_in, kh, kw]`; `bias`: `[C_out]`
 /// - output: `[B, C_out, H_out, W_out]`
-pub fn conv2d(x: Tensor<4>, weight: Tensor<4>, bias: Option<Tensor<1>>, options: ConvOptions<2>) -> Tensor<4> {
+pub fn conv2d(
+    x: Tensor<4>,
+    weight: Tensor<4>,
+    bias: Option<Tensor<1>>,
+    options: ConvOptions<2>,
+) -> Tensor<4> {
     let device = x.device();
     let on_flex_autodiff = device.is_autodiff() && device.inner() == Device::flex();
     if !on_flex_autodiff || options.groups != 1 {
         return burn::tensor::module::conv2d(x, weight, bias, options);
     }
-    let out = <Dispatch as ConvGemmGradBackend>::conv2d_gemm_grad(x.into_dispatch(), weight.into_dispatch(), options);
+    let out = <Dispatch as ConvGemmGradBackend>::conv2d_gemm_grad(
+        x.into_dispatch(),
+        weight.into_dispatch(),
+        options,
+    );
     let out = Tensor::<4>::from_dispatch(out);
     match bias {
         Some(b) => {
@@ -189,7 +218,10 @@ mod tests {
         let run = |ours: bool| {
             let x = random(x_shape, 1, &device).require_grad();
             let w = random(w_shape, 2, &device).require_grad();
-            let b = bias.then(|| Tensor::<1>::from_floats([0.5f32; 64].as_slice(), &device).slice([0..w_shape[0]]).require_grad());
+            let b = bias.then(|| {
+                let values: Vec<f32> = (0..w_shape[0]).map(|i| 0.5 - 0.1 * i as f32).collect();
+                Tensor::<1>::from_floats(values.as_slice(), &device).require_grad()
+            });
             let out = if ours {
                 conv2d(x.clone(), w.clone(), b.clone(), options.clone())
             } else {
@@ -230,7 +262,9 @@ mod tests {
 
     #[test]
     fn tap_ranges_cover_exactly_the_inside_cells() {
-        for (size_in, stride, pad, dilation, taps) in [(9, 1, 1, 1, 3), (9, 2, 1, 1, 3), (16, 2, 3, 1, 7), (10, 1, 2, 2, 3)] {
+        for (size_in, stride, pad, dilation, taps) in
+            [(9, 1, 1, 1, 3), (9, 2, 1, 1, 3), (16, 2, 3, 1, 7), (10, 1, 2, 2, 3)]
+        {
             let size_out = (size_in + 2 * pad - dilation * (taps - 1) - 1) / stride + 1;
             for tap in 0..taps {
                 let (start, end, first) = tap_range(tap, size_in, size_out, stride, pad, dilation);
@@ -240,7 +274,11 @@ mod tests {
                         (0..size_in as isize).contains(&i)
                     })
                     .collect();
-                assert_eq!((start..end).collect::<Vec<_>>(), inside, "{size_in} {stride} {pad} {dilation} tap {tap}");
+                assert_eq!(
+                    (start..end).collect::<Vec<_>>(),
+                    inside,
+                    "{size_in} {stride} {pad} {dilation} tap {tap}"
+                );
                 if start < end {
                     assert_eq!(first, start * stride + tap * dilation - pad);
                 }
