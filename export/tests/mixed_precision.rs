@@ -91,8 +91,8 @@ fn half_precision_convolutions_follow_f32_and_train_f32_master_weights() {
     let (loss_f32, grad_f32, dtypes_f32) = gradients(&model, &batch);
     assert!(dtypes_f32.iter().all(|d| *d == DType::F32));
 
-    // Measured on the tiny world: loss 5.9e-4 (f16) and 6.9e-3 (bf16) relative to f32's, the
-    // gradient's cosine to f32's 0.992 (f16, 11-bit mantissa) and 0.72 (bf16, 8 bits: the
+    // Measured on the tiny world: loss 5.9e-4 (f16) and 6.5e-3 (bf16) relative to f32's, the
+    // gradient's cosine to f32's 0.992 (f16, 11-bit mantissa) and 0.77 (bf16, 8 bits: the
     // rounding of every convolution's backward compounds through the network into the pillar
     // encoder's gradient). The 20-step test below shows that both still train as f32 does.
     for (precision, loss_tolerance, min_cosine) in
@@ -160,8 +160,8 @@ fn twenty_mixed_precision_steps_train_as_f32_steps_do() {
             })
             .collect()
     };
-    // Measured: the student loss falls from 2.28 to a last-four mean of 1.83 (f32), 1.92 (f16,
-    // whose first steps overflowed at the initial loss scale and were skipped) and 1.85
+    // Measured: the student loss falls from 2.28 to a last-four mean of 1.86 (f32), 1.91 (f16,
+    // whose first steps overflowed at the initial loss scale and were skipped) and 1.87
     // (bf16).
     let tail = |c: &[f32]| c[c.len() - 4..].iter().sum::<f32>() / 4.0;
     let reference = curve(Precision::F32);
