@@ -276,10 +276,11 @@ impl StepLosses {
 ///
 /// The convolutions compute in the model's [`Precision`] ([`autocast`]).
 pub fn forward_loss(model: &TrainModel, batch: &Batch, loss: &DistillLoss) -> Result<LossTerms> {
-    autocast(model.precision, || forward_loss_f32_graph(model, batch, loss))
+    autocast(model.precision, || forward_loss_in_scope(model, batch, loss))
 }
 
-fn forward_loss_f32_graph(model: &TrainModel, batch: &Batch, loss: &DistillLoss) -> Result<LossTerms> {
+/// [`forward_loss`] in whatever precision the caller's [`autocast`] scope set.
+fn forward_loss_in_scope(model: &TrainModel, batch: &Batch, loss: &DistillLoss) -> Result<LossTerms> {
     let s = model.student.forward_with_features(
         batch.point_features.clone(),
         batch.cell_index.clone(),
@@ -312,6 +313,16 @@ impl TrainModel {
             1.0
         }
     }
+
+    /// `total` times [`TrainModel::loss_scale_factor`], and `total` itself (no extra operation
+    /// in the graph) when the loss is not scaled.
+    pub fn scaled_loss(&self, total: Tensor<1>) -> Tensor<1> {
+        if self.precision.scales_loss() {
+            total * self.loss_scale_factor()
+        } else {
+            total
+        }
+    }
 }
 
 /// The Adam update with `grads`, the gradients of the loss times
@@ -324,7 +335,7 @@ pub fn apply_gradients(
     lr: f64,
 ) -> Result<TrainModel> {
     if model.precision.scales_loss() {
-        let finite = unscale_gradients(&model, &mut grads, model.loss_scale.factor())?;
+        let finite = unscale_gradients(&model, &mut grads, model.loss_scale.factor());
         if !model.loss_scale.update(finite) {
             return Ok(model);
         }
@@ -334,7 +345,7 @@ pub fn apply_gradients(
 
 /// Divides every gradient of `model`'s parameters in `grads` by `factor`; returns whether all
 /// of them are finite (one read-back for the whole model).
-fn unscale_gradients(model: &TrainModel, grads: &mut GradientsParams, factor: f32) -> Result<bool> {
+fn unscale_gradients(model: &TrainModel, grads: &mut GradientsParams, factor: f32) -> bool {
     struct Unscale<'a> {
         grads: &'a mut GradientsParams,
         inverse: f32,
@@ -345,11 +356,9 @@ fn unscale_gradients(model: &TrainModel, grads: &mut GradientsParams, factor: f3
             if let Some(g) = self.grads.remove::<D>(param.id) {
                 let g = g.mul_scalar(self.inverse);
                 let m = g.clone().abs().sum();
+                // Every gradient is on the model's device (data-parallel ones moved there).
                 self.magnitude = Some(match self.magnitude.take() {
-                    Some(acc) => {
-                        let device = acc.device();
-                        acc + m.to_device(&device)
-                    }
+                    Some(acc) => acc + m,
                     None => m,
                 });
                 self.grads.register(param.id, g);
@@ -358,7 +367,7 @@ fn unscale_gradients(model: &TrainModel, grads: &mut GradientsParams, factor: f3
     }
     let mut visitor = Unscale { grads, inverse: 1.0 / factor, magnitude: None };
     model.visit(&mut visitor);
-    Ok(visitor.magnitude.is_none_or(|m| m.into_scalar::<f32>().is_finite()))
+    visitor.magnitude.is_none_or(|m| m.into_scalar::<f32>().is_finite())
 }
 
 /// Wall-clock time of the phases of one step (see [`timed_train_step`]).
@@ -410,7 +419,7 @@ pub fn timed_train_step(
         return Err(Error::Internal(format!("training loss is not finite: {losses:?}")));
     }
     let forwarded = Instant::now();
-    let grads = (terms.total * model.loss_scale_factor()).backward();
+    let grads = model.scaled_loss(terms.total).backward();
     let grads = GradientsParams::from_grads(grads, &model);
     sync()?;
     let backwarded = Instant::now();
