@@ -22,6 +22,11 @@ pub struct AblateArgs {
     /// Base preset (default cpu_demo).
     #[arg(long, default_value = "cpu_demo")]
     pub preset: String,
+    /// Base configuration JSON instead of a preset (as `lidar2map train --config`), e.g. a
+    /// teacher with more cameras at a higher resolution; the rows override its distillation
+    /// mode, FPD depth, steps and seed only.
+    #[arg(long, conflicts_with = "preset", value_name = "FILE")]
+    pub config: Option<PathBuf>,
     /// Output folder: one run folder per variant and seed, `ablation.md`, `ablation.json` and
     /// `ablation.png`. Finished runs found there are read back, not trained again.
     #[arg(long)]
@@ -63,7 +68,10 @@ pub fn run(args: &AblateArgs) -> Result<()> {
         )));
     }
     let devices = TrainDevices::from_flags(&args.device, args.devices.as_deref())?;
-    let mut base = TrainConfig::preset(&args.preset)?;
+    let (mut base, base_name) = match &args.config {
+        Some(path) => (TrainConfig::load_checked(path)?, path.display().to_string()),
+        None => (TrainConfig::preset(&args.preset)?, args.preset.clone()),
+    };
     if let Some(n) = args.cameras {
         base.teacher.num_cameras = n;
     }
@@ -73,7 +81,7 @@ pub fn run(args: &AblateArgs) -> Result<()> {
     let mut dataset = Dataset::open(&args.data, args.version.as_deref())?;
     let plan = AblationPlan {
         base,
-        preset: args.preset.clone(),
+        preset: base_name,
         variants,
         seeds: args.seeds,
         steps: args.steps,

@@ -110,4 +110,42 @@ fn ablate_runs_every_row_with_every_seed_and_reports_mean_and_std() {
     assert!(!ok && stderr.contains("error [100]") && stderr.contains("1..=6"), "{stderr}");
     let (ok, _, stderr) = run(&[&args[..9], &["--variants", "teacher"]].concat());
     assert!(!ok && stderr.contains("distillation mode `teacher`"), "{stderr}");
+
+    // A base configuration file instead of a preset: the rows keep what it sets besides the
+    // mode, depth, steps and seed (here the teacher's camera resolution), and the report names it.
+    let mut base: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("all_2l_seed666/train.config.json")).unwrap())
+            .unwrap();
+    base["teacher"]["camera"]["frustum"]["image_width"] = serde_json::json!(88);
+    base["teacher"]["camera"]["frustum"]["image_height"] = serde_json::json!(32);
+    base["seed"] = serde_json::json!(5);
+    let config = out.join("base.config.json");
+    std::fs::write(&config, base.to_string()).unwrap();
+    let out2 = fresh_dir("out-config");
+    let with_config = [
+        "ablate",
+        "--data",
+        data.to_str().unwrap(),
+        "--out",
+        out2.to_str().unwrap(),
+        "--config",
+        config.to_str().unwrap(),
+        "--steps",
+        "1",
+        "--seeds",
+        "1",
+        "--variants",
+        "all",
+    ];
+    let (ok, stdout, stderr) = run(&with_config);
+    assert!(ok, "ablate --config failed:\n{stdout}\n{stderr}");
+    let saved: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out2.join("all_2l_seed5/train.config.json")).unwrap())
+            .unwrap();
+    assert_eq!(saved["teacher"]["camera"]["frustum"]["image_width"], 88, "{saved}");
+    assert_eq!(saved["steps"], 1);
+    let md = std::fs::read_to_string(out2.join("ablation.md")).unwrap();
+    assert!(md.contains("base.config.json"), "{md}");
+    let (ok, _, stderr) = run(&[&with_config[..], &["--preset", "cpu_small"]].concat());
+    assert!(!ok && stderr.contains("--preset"), "--config and --preset together: {stderr}");
 }

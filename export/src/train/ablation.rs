@@ -173,7 +173,7 @@ pub struct AblationRow {
 /// A whole ablation, as `ablation.json` holds it.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Ablation {
-    /// The base preset.
+    /// The base preset, or the configuration file the rows started from.
     pub preset: String,
     /// The dataset, described.
     pub dataset: String,
@@ -193,9 +193,9 @@ pub struct Ablation {
 /// What to run.
 #[derive(Clone, Debug)]
 pub struct AblationPlan {
-    /// The base configuration (a preset).
+    /// The base configuration (a preset or a configuration file).
     pub base: TrainConfig,
-    /// Its preset name (for the report).
+    /// Its preset name or file path (for the report).
     pub preset: String,
     /// The rows.
     pub variants: Vec<Variant>,
@@ -397,9 +397,14 @@ impl Ablation {
 
     /// One sentence per row (and per teacher) that has a baseline row of the same FPD depth:
     /// the difference of the means in points, the sum of the two seed std's, and whether the
-    /// difference is beyond that sum.
+    /// difference is beyond that sum. With one seed per row there is no spread to judge by,
+    /// and the sentence says so instead of a verdict.
     pub fn against_baseline(&self) -> Vec<String> {
+        let one_seed = self.seeds.len() < 2;
         let verdict = |diff: f64, noise: f64| {
+            if one_seed {
+                return format!("{:+.1} points (one seed: no spread to judge it by)", 100.0 * diff);
+            }
             let word = if diff.abs() > noise { "beyond the seed noise" } else { "within the seed noise" };
             format!("{:+.1} points (std sum {:.1}): {word}", 100.0 * diff, 100.0 * noise)
         };
@@ -609,6 +614,19 @@ mod tests {
         assert_eq!(
             close.against_baseline(),
             ["all (3 layers), student: +1.0 points (std sum 7.0): within the seed noise"]
+        );
+        // One seed: no std, so no verdict (a std sum of 0 would call any difference real).
+        let single = Ablation {
+            seeds: vec![7],
+            rows: vec![row("baseline", &[0.40], None, None), row("all", &[0.38], Some(0.43), None)],
+            ..a.clone()
+        };
+        assert_eq!(
+            single.against_baseline(),
+            [
+                "all (3 layers), student: -2.0 points (one seed: no spread to judge it by)",
+                "all (3 layers), its teacher against the baseline student: +3.0 points (one seed: no spread to judge it by)"
+            ]
         );
         let pic = a.chart();
         let count = |c: [u8; 3]| pic.rgb.chunks(3).filter(|p| *p == c).count();
