@@ -28,7 +28,8 @@ pub struct InferArgs {
     pub format: Option<String>,
     /// The LiDAR's pose in the ego frame: `x,y,z,yaw_deg`, or 16 comma-separated numbers of a
     /// row-major 4 x 4 matrix (nuScenes `lidar2ego`). Default: identity (points already in
-    /// the ego frame, as Argoverse 2 stores them).
+    /// the ego frame), except for Argoverse 2 files, whose rear-axle frame is lifted onto the
+    /// road by 0.33 m (`0,0,0.33,0`).
     #[arg(long, allow_hyphen_values = true)]
     pub ego_from_sensor: Option<String>,
     /// The picture to write (PNG, with legend and scale bar).
@@ -96,6 +97,9 @@ pub fn run(args: &InferArgs) -> Result<()> {
     };
     let ego_from_sensor = match &args.ego_from_sensor {
         Some(text) => parse_pose("--ego-from-sensor", text)?,
+        None if format == PointFormat::Av2Feather => {
+            Pose::from_translation_m([0.0, 0.0, lidar2map::points::AV2_EGO_ORIGIN_HEIGHT_M])
+        }
         None => Pose::identity(),
     };
     let provider = Provider::parse(&args.provider)?;
@@ -147,8 +151,15 @@ pub fn run(args: &InferArgs) -> Result<()> {
         "intensity: stored values divided by {} (read as reflectivity 0..1)",
         cloud.intensity_full_scale
     );
-    if args.ego_from_sensor.is_none() && format != PointFormat::Av2Feather {
-        println!("note: {format} points are in the sensor frame; without --ego-from-sensor they are taken as ego-frame points");
+    if args.ego_from_sensor.is_none() {
+        if format == PointFormat::Av2Feather {
+            println!(
+                "note: Argoverse 2 points are in its rear-axle frame; lifted by {} m onto the road-level ego frame models use",
+                lidar2map::points::AV2_EGO_ORIGIN_HEIGHT_M
+            );
+        } else {
+            println!("note: {format} points are in the sensor frame; without --ego-from-sensor they are taken as ego-frame points");
+        }
     }
 
     let (map, timings) = engine.infer_points(&accumulated.points_in_ego)?;

@@ -9,6 +9,7 @@ use lidar2map::points::Point;
 use lidar2map::pose::Pose;
 use lidar2map::GridSpec;
 use lidar2map_export::data::av2::Av2Log;
+use lidar2map_export::data::av2_ground::EgoHeightSource;
 use lidar2map_export::data::geojson::read_polygons;
 use lidar2map_export::data::geometry::union_polygons;
 use lidar2map_export::data::preview::{render_bev, BevLayers};
@@ -187,7 +188,10 @@ fn av2_log_poses_map_and_ground_truth_for_both_sweeps() {
     assert_eq!(frames.len(), 2);
     let p0 = frames[0].world_from_ego.translation_m();
     let p1 = frames[1].world_from_ego.translation_m();
-    assert!((p0[0] - 5223.81).abs() < 0.01 && (p0[1] - 2385.37).abs() < 0.01, "{p0:?}");
+    // AV2's pose is at (5223.81, 2385.37, 69.07); the road-level ego sits 0.32 m below it
+    // along the ego's own z, which the road's grade tilts by a few degrees (2 cm in x here).
+    assert!((p0[0] - 5223.81).abs() < 0.03 && (p0[1] - 2385.37).abs() < 0.03, "{p0:?}");
+    assert!((p0[2] - (69.07 - 0.32)).abs() < 0.02, "{p0:?}");
     let moved = ((p1[0] - p0[0]).powi(2) + (p1[1] - p0[1]).powi(2)).sqrt();
     assert!((0.03..0.12).contains(&moved), "ego moved {moved} m between sweeps");
     // The second frame carries both sweeps, newest first.
@@ -200,11 +204,42 @@ fn av2_log_poses_map_and_ground_truth_for_both_sweeps() {
     let union = union_polygons(&map.boundary_areas);
     assert!(union.iter().any(|p| p.contains([p0[0], p0[1]])), "ego inside the drivable area");
 
+    // AV2's ego origin is the rear axle, above the road; the frames' ego is on the road, as
+    // nuScenes' (whose sample's ground returns lie at z ~ 0, see the test above).
+    let h = log.ego_origin_height_m;
+    assert_eq!(log.ego_origin_height_source, EgoHeightSource::GroundRaster { poses: 2_706 });
+    assert!((0.30..0.35).contains(&h), "ego origin {h} m above the road");
+    // World geometry is unchanged: a point of the file lands where AV2's own pose puts it.
+    let sweep = &frames[0].sweeps[0];
+    let t_key: i64 = frames[0].token.parse().unwrap();
+    let (_, av2_pose) = log.poses.iter().min_by_key(|(t, _)| (**t - t_key).abs()).unwrap();
+    let p_file = [4.0, -2.0, -0.3];
+    let ours = sweep.world_from_ego.transform_point(sweep.ego_from_sensor.transform_point(p_file));
+    let theirs = av2_pose.transform_point(p_file);
+    assert!((0..3).all(|i| (ours[i] - theirs[i]).abs() < 1e-9), "{ours:?} vs {theirs:?}");
+    assert!((sweep.ego_from_sensor.translation_m()[2] - h).abs() < 1e-12);
+    for cam in &frames[0].cameras {
+        let c = frames[0].world_from_ego.then(&cam.ego_from_camera).translation_m();
+        let raw_cam = av2_pose.then(&log.extrinsics[&cam.channel]).translation_m();
+        assert!((0..3).all(|i| (c[i] - raw_cam[i]).abs() < 1e-6), "{}: {c:?} vs {raw_cam:?}", cam.channel);
+    }
+
     let grid = GridSpec::MAP_SETTING;
     let opts = SampleOptions { vehicle_grid: Some(grid), ..Default::default() };
     for (k, frame) in frames.iter().enumerate() {
         let s = TrainingSample::load(frame, Some(&map), &opts).unwrap();
         assert_eq!(s.sweeps[0].points_in_sensor.len(), [99_229, 99_466][k]);
+        // The road near the ego (3..10 m ahead and behind, within 2 m of the centreline) at
+        // z ~ 0 in the ego frame, as in nuScenes: its median within 10 cm of zero (AV2's own
+        // frame puts it at -0.33 m; the road's grade tilts it by about ±0.1 m over that span).
+        let mut road: Vec<f32> = points_in_ego(&s.sweeps[0])
+            .iter()
+            .filter(|p| (3.0..10.0).contains(&p.x_m.abs()) && p.y_m.abs() < 2.0)
+            .map(|p| p.z_m)
+            .collect();
+        road.sort_by(f32::total_cmp);
+        let median = road[road.len() / 2];
+        assert!(road.len() > 1_000 && median.abs() < 0.1, "{} road points, median z {median}", road.len());
         let gt = s.map.as_ref().unwrap();
         let (div, ped, bnd) =
             (gt.count(MapClass::Divider), gt.count(MapClass::PedCrossing), gt.count(MapClass::Boundary));

@@ -21,6 +21,11 @@ impl Pose {
         Pose(Isometry3::identity())
     }
 
+    /// A pure translation (no rotation), metres.
+    pub fn from_translation_m(translation_m: [f64; 3]) -> Self {
+        Pose(Isometry3::translation(translation_m[0], translation_m[1], translation_m[2]))
+    }
+
     /// From a translation in metres and a unit quaternion given as (w, x, y, z), the nuScenes
     /// and AV2 order. The quaternion is normalised; a zero or non-finite one is an error.
     pub fn from_translation_quaternion(translation_m: [f64; 3], wxyz: [f64; 4]) -> Result<Self> {

@@ -10,6 +10,13 @@
 //! `map/log_map_archive_*.json` (lane segments, pedestrian crossings, drivable areas) and,
 //! when present, `sensors/cameras/<name>/<timestamp_ns>.jpg`.
 //!
+//! Frames: AV2's `egovehicle` origin is the centre of the rear axle, about 0.33 m above the
+//! road; the ego frame of [`FrameRecord`]s (nuScenes' and the models') has it on the road. The
+//! reader moves it down by the log's [`Av2Log::ego_origin_height_m`] (see
+//! [`super::av2_ground`]): each sweep's `ego_from_sensor` is that height along z (the file's
+//! frame seen from the road-level ego), `world_from_ego` and the cameras' `ego_from_camera`
+//! are adjusted to match, so world-frame geometry (points, cuboids, the map) is unchanged.
+//!
 //! Map → classes: a lane boundary is a divider when it is painted (mark type not `NONE` /
 //! `UNKNOWN`), except a `SOLID_WHITE` edge line on a side without a neighbouring lane (the
 //! road's outer edge, which the boundary class covers); pedestrian crossings give their
@@ -30,6 +37,7 @@ use lidar2map::pose::Pose;
 use lidar2map::{Error, Result};
 use serde::Deserialize;
 
+use super::av2_ground::{find_ground_files, EgoHeightSource, GroundSurface};
 use super::geometry::{Point2, Polygon, Polyline};
 use super::map_expansion::drop_closing_vertex;
 use super::rasterize::MapGeometry;
@@ -193,7 +201,7 @@ pub struct Av2Camera {
     pub width_px: u32,
     /// Image height, pixels.
     pub height_px: u32,
-    /// Extrinsics.
+    /// Extrinsics, from AV2's rear-axle ego frame (as `egovehicle_SE3_sensor`).
     pub ego_from_camera: Pose,
 }
 
@@ -206,8 +214,13 @@ pub struct Av2Log {
     pub log_id: String,
     /// The city code (`PIT`, …) from the map archive's name.
     pub city: String,
-    /// `world_from_ego` by timestamp (ns).
+    /// AV2's `city_SE3_egovehicle` by timestamp (ns): the rear-axle frame, not yet moved to the
+    /// road (see [`Av2Log::pose_at`]).
     pub poses: BTreeMap<i64, Pose>,
+    /// Height of AV2's ego origin above the road, metres, and where it came from.
+    pub ego_origin_height_m: f64,
+    /// The source of [`Av2Log::ego_origin_height_m`].
+    pub ego_origin_height_source: EgoHeightSource,
     /// LiDAR sweep timestamps (ns), ascending, with their files.
     pub lidar_sweeps: Vec<(i64, PathBuf)>,
     /// Sensor extrinsics by sensor name.
@@ -329,11 +342,21 @@ impl Av2Log {
             None => (dir.file_name().and_then(|n| n.to_str()).unwrap_or_default().to_string(), String::new()),
         };
 
+        let measured = match find_ground_files(&map_dir) {
+            Some((npy, sim2)) => GroundSurface::read(&npy, &sim2)?.ego_origin_height_m(poses.values()),
+            None => None,
+        };
+        let (ego_origin_height_m, ego_origin_height_source) = match measured {
+            Some((h, n)) => (h, EgoHeightSource::GroundRaster { poses: n }),
+            None => (lidar2map::points::AV2_EGO_ORIGIN_HEIGHT_M, EgoHeightSource::Nominal),
+        };
         let mut log = Av2Log {
             dir: dir.to_path_buf(),
             log_id,
             city,
             poses,
+            ego_origin_height_m,
+            ego_origin_height_source,
             lidar_sweeps,
             extrinsics,
             cameras,
@@ -359,11 +382,12 @@ impl Av2Log {
         let mut out: BTreeMap<i64, Vec<BoxRecord>> = BTreeMap::new();
         for i in 0..stamps.len() {
             // Cuboids whose timestamp has no pose cannot be placed in the world: skip them.
-            let Ok(world_from_ego) = self.pose_at(stamps[i]) else { continue };
+            // They are given in AV2's rear-axle frame, as its pose.
+            let Ok(world_from_axle) = self.axle_pose_at(stamps[i]) else { continue };
             out.entry(stamps[i]).or_default().push(BoxRecord {
                 category: cats[i].clone(),
                 instance: uuids[i].clone(),
-                world_from_box: world_from_ego.then(&ego_from_box[i]),
+                world_from_box: world_from_axle.then(&ego_from_box[i]),
                 length_m: l[i],
                 width_m: w[i],
                 height_m: h[i],
@@ -372,8 +396,20 @@ impl Av2Log {
         Ok(out)
     }
 
-    /// `world_from_ego` at a timestamp: the nearest pose within 50 ms.
+    /// `world_from_ego` at a timestamp, the ego frame on the road: the nearest pose within
+    /// 50 ms, moved down by [`Av2Log::ego_origin_height_m`].
     pub fn pose_at(&self, timestamp_ns: i64) -> Result<Pose> {
+        Ok(self.axle_pose_at(timestamp_ns)?.then(&self.ego_from_axle().inverse()))
+    }
+
+    /// `ego_from_sensor` of AV2's rear-axle frame (the frame of its sweeps, cuboids and
+    /// extrinsics): a lift by the origin height along z.
+    pub fn ego_from_axle(&self) -> Pose {
+        Pose::from_translation_m([0.0, 0.0, self.ego_origin_height_m])
+    }
+
+    /// AV2's own `city_SE3_egovehicle` at a timestamp: the nearest pose within 50 ms.
+    fn axle_pose_at(&self, timestamp_ns: i64) -> Result<Pose> {
         let before = self.poses.range(..=timestamp_ns).next_back();
         let after = self.poses.range(timestamp_ns..).next();
         let best = [before, after]
@@ -406,7 +442,7 @@ impl Av2Log {
                 width_px: cam.width_px,
                 height_px: cam.height_px,
                 intrinsics: cam.intrinsics,
-                ego_from_camera: cam.ego_from_camera,
+                ego_from_camera: self.ego_from_axle().then(&cam.ego_from_camera),
                 world_from_ego: self.pose_at(t)?,
                 timestamp_s: t as f64 * 1e-9,
             });
@@ -426,7 +462,7 @@ impl Av2Log {
                     Ok(SweepRecord {
                         path: path.clone(),
                         format: SweepFormat::Av2Feather,
-                        ego_from_sensor: Pose::identity(),
+                        ego_from_sensor: self.ego_from_axle(),
                         world_from_ego: self.pose_at(*t)?,
                         timestamp_s: *t as f64 * 1e-9,
                         is_key_frame: i == k,

@@ -2,6 +2,7 @@
 //! Argoverse 2), HDMapNet ground truth, splits.
 
 pub mod av2;
+pub mod av2_ground;
 pub mod geojson;
 pub mod geometry;
 pub mod map_expansion;

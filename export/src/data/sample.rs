@@ -32,7 +32,8 @@ pub struct SweepRecord {
     pub path: PathBuf,
     /// Its format.
     pub format: SweepFormat,
-    /// The LiDAR's extrinsics (identity for AV2, whose files hold ego-frame points).
+    /// The LiDAR's extrinsics (for AV2, whose files hold points in its rear-axle frame, the lift
+    /// of that frame onto the road: [`super::av2::Av2Log::ego_from_axle`]).
     pub ego_from_sensor: Pose,
     /// The ego pose at this sweep's timestamp.
     pub world_from_ego: Pose,

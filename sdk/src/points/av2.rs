@@ -20,6 +20,14 @@ use super::io::CHUNK_BYTES;
 use super::{check_point_count, Point, PointCloud, MAX_POINTS_PER_FILE};
 use crate::{Error, Result};
 
+/// Height of Argoverse 2's ego origin (the centre of the rear axle) above the road, metres:
+/// AV2's files hold points in that frame, while `points_in_ego` (nuScenes' convention, the one
+/// models are trained in) has its origin on the road. Measured on the log in `../shared/data`:
+/// the median over its 2,706 poses of pose z minus the map's ground-height raster is 0.323 m,
+/// and its ground returns near the ego lie at z ≈ -0.33 m. Add it to an AV2 file's z (an
+/// `ego_from_sensor` of +this along z) when no log-specific value is known.
+pub const AV2_EGO_ORIGIN_HEIGHT_M: f64 = 0.33;
+
 /// The magic bytes at both ends of an Arrow IPC file.
 const ARROW_MAGIC: &[u8; 6] = b"ARROW1";
 /// Largest footer or record-batch message header accepted, bytes.

@@ -38,7 +38,7 @@ mod pcd;
 use std::path::Path;
 
 #[cfg(feature = "av2")]
-pub use av2::{parse_av2_feather, read_av2_feather};
+pub use av2::{parse_av2_feather, read_av2_feather, AV2_EGO_ORIGIN_HEIGHT_M};
 pub use bin::{parse_kitti_bin, parse_nuscenes_bin, read_kitti_bin, read_nuscenes_bin};
 pub use format::PointFormat;
 pub use pcd::{parse_pcd, read_pcd};
