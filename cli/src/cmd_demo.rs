@@ -41,9 +41,14 @@ pub struct DemoArgs {
     /// Output folder (created; stages already there are reused).
     #[arg(long, default_value = "out/demo")]
     pub out: PathBuf,
-    /// Scenes to generate (the generator holds some out for validation).
-    #[arg(long, default_value_t = 8)]
+    /// Scenes to generate, spread over the towns in turn: every scene of the last town is
+    /// held out for validation (no training scene visits it), and every fifth scene of the
+    /// others as well.
+    #[arg(long, default_value_t = 12)]
     pub scenes: usize,
+    /// Towns (map locations) the scenes are spread over, 2..=4; the last one is held out.
+    #[arg(long, default_value_t = 3)]
+    pub towns: usize,
     /// Scene length, seconds (keyframes at 2 Hz).
     #[arg(long, default_value_t = 20.0)]
     pub duration: f64,
@@ -100,6 +105,8 @@ fn stage_data(args: &DemoArgs, out: &Path, rows: &mut Vec<Row>) -> Result<Stamp>
         version: VERSION.into(),
         scene_duration_s: args.duration,
         image_size,
+        towns: args.towns,
+        held_out_town: true,
         progress: true,
         ..GenerateConfig::default()
     };
@@ -111,6 +118,7 @@ fn stage_data(args: &DemoArgs, out: &Path, rows: &mut Vec<Row>) -> Result<Stamp>
         "duration_s": config.scene_duration_s,
         "image_size": [image_size.0, image_size.1],
         "towns": config.towns,
+        "held_out_town": config.held_out_town,
         "traffic": config.traffic,
         "pedestrians": config.pedestrians,
         // The world's shape: a change of the generator's randomisation regenerates the data.
@@ -128,8 +136,8 @@ fn stage_data(args: &DemoArgs, out: &Path, rows: &mut Vec<Row>) -> Result<Stamp>
         return Ok(stamp);
     }
     println!(
-        "[1/4] data: generating {} scenes of {} s (1 camera at {})",
-        args.scenes, args.duration, args.image_size
+        "[1/4] data: generating {} scenes of {} s over {} towns, the last held out (1 camera at {})",
+        args.scenes, args.duration, args.towns, args.image_size
     );
     let t = Instant::now();
     remove_dir(&dir)?;
@@ -145,7 +153,15 @@ fn summary_of_data(dir: &Path) -> Result<String> {
     let dataset = NuScenesDataset::open(dir, VERSION)?;
     let scenes = dataset.scene_names();
     let split = split_scenes(dir, &scenes, 0.2)?;
-    Ok(format!("{} training and {} validation scenes", split.train.len(), split.val.len()))
+    let splits = dir.join("splits.json");
+    let held_out: Vec<String> = std::fs::read(&splits)
+        .ok()
+        .and_then(|b| serde_json::from_slice::<serde_json::Value>(&b).ok())
+        .and_then(|v| serde_json::from_value(v["held_out_towns"].clone()).ok())
+        .unwrap_or_default();
+    let towns =
+        if held_out.is_empty() { String::new() } else { format!(" (held-out town {})", held_out.join(", ")) };
+    Ok(format!("{} training and {} validation scenes{towns}", split.train.len(), split.val.len()))
 }
 
 /// Stage 2: training (resumed from its last checkpoint when interrupted).

@@ -49,6 +49,12 @@ fn demo_writes_everything_recomputable_and_caches_its_stages() {
     let out = dir.path().join("demo");
     let first = demo(&out);
     expect(&first, &[("data", "ran"), ("train", "ran"), ("export", "ran"), ("evaluate", "ran")]);
+    // The last town is held out: its scenes are the validation, and no training scene visits it.
+    let splits: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("data/splits.json")).unwrap()).unwrap();
+    assert_eq!(splits["held_out_towns"].as_array().map(Vec::len), Some(1), "{splits}");
+    assert_eq!(splits["val"], serde_json::json!(["scene-0002"]), "{splits}");
+    assert!(first.contains("1 training and 1 validation scenes (held-out town "), "{first}");
     for f in [
         "metrics.json",
         "global_map.png",

@@ -220,9 +220,12 @@ impl TrainConfig {
     /// The demo on 2 CPU cores: the edge student ([`StudentConfig::edge`]: 60 m x 30 m at 0.5 m,
     /// 60 x 120 cells, 3-layer BEV-FPD, 0.41 GMAC per frame) with a one-camera teacher (see
     /// [`TrainConfig::cpu_small`] for the camera), batch 2, learning rate 2e-3 (the paper's
-    /// PointPillars rate) decayed at 80 % of 600 steps, validation every 100. (600 steps train
-    /// in about 6 minutes on 2 cores since the weight gradients are GEMMs; at 300 the demo's
-    /// validation mIoU was 33.9 %, at 600 57.0 %.)
+    /// PointPillars rate) decayed at 80 % of 600 steps, validation every 200 (a validation of
+    /// the demo's 200 frames, student and teacher, takes about 30 s on 2 cores). (600 steps
+    /// train in about 6 minutes on 2 cores since the weight gradients are GEMMs. On the demo's
+    /// earlier validation, one scene in a training town, its mIoU was 33.9 % at 300 steps and
+    /// 57.0 % at 600; on its validation now, 200 frames of which 160 in a held-out town, 44.1 %
+    /// at 600.)
     ///
     /// Distillation, measured on the synthetic data at 150 steps (validation mIoU): the student
     /// alone 36.8 %, with the teacher trained beside it (PGF²M only) 38.7 %, with logit
@@ -234,7 +237,7 @@ impl TrainConfig {
     /// 0.4), and the teacher's affinity maps are detached (the term teaches the student only).
     pub fn cpu_demo() -> Self {
         let mut config =
-            Self::around(StudentConfig::edge(), Self::cpu_camera(), 1).with_steps(600).with_val_every(100);
+            Self::around(StudentConfig::edge(), Self::cpu_camera(), 1).with_steps(600).with_val_every(200);
         config.optim.learning_rate = 2e-3;
         config.optim.decay_at_fraction = 0.8;
         config.teacher.attention_reduction = 4;
