@@ -19,6 +19,8 @@ use lidar2map::pose::Pose;
 use lidar2map::{Error, Result};
 use serde::Deserialize;
 
+use crate::onnx::verify::{NpyArray, NpyData};
+
 /// Where a log's ego-origin height came from.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum EgoHeightSource {
@@ -50,81 +52,21 @@ struct Sim2 {
     s: f64,
 }
 
-/// The `.npy` header's dict, as far as it is needed: `(descr, fortran_order, shape)`.
-fn npy_header(path: &Path, bytes: &[u8]) -> Result<(String, bool, Vec<usize>, usize)> {
-    let bad = |what: String| Error::format(path, what);
-    if bytes.len() < 10 || &bytes[..6] != b"\x93NUMPY" {
-        return Err(bad("not a NumPy .npy file (no \\x93NUMPY magic)".into()));
-    }
-    let (len, start) = match bytes[6] {
-        1 => (u16::from_le_bytes([bytes[8], bytes[9]]) as usize, 10),
-        2 | 3 if bytes.len() >= 12 => {
-            (u32::from_le_bytes([bytes[8], bytes[9], bytes[10], bytes[11]]) as usize, 12)
-        }
-        v => return Err(bad(format!(".npy version {v}: expected 1, 2 or 3"))),
-    };
-    let header = bytes
-        .get(start..start + len)
-        .and_then(|h| std::str::from_utf8(h).ok())
-        .ok_or_else(|| bad(format!(".npy header of {len} bytes is truncated or not text")))?;
-    let value_of = |key: &str| -> Option<&str> {
-        let at = header.find(&format!("'{key}'"))? + key.len() + 2;
-        Some(header[at..].trim_start().strip_prefix(':')?.trim_start())
-    };
-    let descr = value_of("descr")
-        .and_then(|v| v.strip_prefix('\'')?.split('\'').next())
-        .ok_or_else(|| bad(format!(".npy header without 'descr': {header}")))?;
-    let fortran = value_of("fortran_order").is_some_and(|v| v.starts_with("True"));
-    let shape_text = value_of("shape")
-        .and_then(|v| v.strip_prefix('(')?.split(')').next())
-        .ok_or_else(|| bad(format!(".npy header without 'shape': {header}")))?;
-    let shape = shape_text
-        .split(',')
-        .map(str::trim)
-        .filter(|s| !s.is_empty())
-        .map(|s| {
-            s.parse::<usize>().map_err(|_| bad(format!(".npy shape ({shape_text}) is not a list of sizes")))
-        })
-        .collect::<Result<Vec<_>>>()?;
-    Ok((descr.to_string(), fortran, shape, start + len))
-}
-
 impl GroundSurface {
-    /// Reads the raster (`<f2` or `<f4`, C order, 2-D) and its Sim(2) file.
+    /// Reads the raster (`<f2` or `<f4`, C order, 2-D, by [`NpyArray`]) and its Sim(2) file.
     ///
     /// # Errors
     /// [`Error::Io`] naming a file that cannot be read; [`Error::Format`] naming the file and
     /// what is wrong (magic, dtype, shape, size, JSON fields).
     pub fn read(npy: &Path, sim2: &Path) -> Result<Self> {
-        let bytes = std::fs::read(npy).map_err(|e| Error::io(npy, e))?;
-        let (descr, fortran, shape, data_at) = npy_header(npy, &bytes)?;
-        if fortran || shape.len() != 2 {
-            return Err(Error::format(
-                npy,
-                format!("expected a 2-D C-order raster, found shape {shape:?} (fortran_order {fortran})"),
-            ));
-        }
-        let (rows, cols) = (shape[0], shape[1]);
-        let data = &bytes[data_at..];
-        let width = match descr.as_str() {
-            "<f2" => 2,
-            "<f4" => 4,
-            other => return Err(Error::format(npy, format!("dtype {other:?}: expected '<f2' or '<f4'"))),
+        let raster = NpyArray::read(npy)?;
+        let [rows, cols] = raster.shape[..] else {
+            return Err(Error::format(npy, format!("expected a 2-D raster, found shape {:?}", raster.shape)));
         };
-        if data.len() != rows * cols * width {
-            return Err(Error::format(
-                npy,
-                format!(
-                    "{rows} x {cols} {descr} needs {} bytes of data, found {}",
-                    rows * cols * width,
-                    data.len()
-                ),
-            ));
-        }
-        let heights_m = if width == 2 {
-            data.chunks_exact(2).map(|b| half::f16::from_le_bytes([b[0], b[1]]).to_f32()).collect()
-        } else {
-            data.chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect()
+        let heights_m = match raster.data {
+            NpyData::F16(v) => v.iter().map(|h| h.to_f32()).collect(),
+            NpyData::F32(v) => v,
+            NpyData::I64(_) => return Err(Error::format(npy, "dtype '<i8': expected '<f2' or '<f4'")),
         };
         let text = std::fs::read(sim2).map_err(|e| Error::io(sim2, e))?;
         let Sim2 { r, t, s } = serde_json::from_slice(&text).map_err(|e| {

@@ -201,8 +201,9 @@ impl NpyArray {
         let count: usize = shape.iter().product();
         let body = &bytes[start + header_len..];
         let need = |size: usize| -> Result<&[u8]> {
-            body.get(..count * size)
-                .ok_or_else(|| bad(&format!("expected {count} x {size} bytes, found {}", body.len())))
+            body.get(..count * size).ok_or_else(|| {
+                bad(&format!("{shape:?} {descr} needs {} bytes of data, found {}", count * size, body.len()))
+            })
         };
         let data = match descr.as_str() {
             "<f4" => NpyData::F32(
@@ -217,7 +218,9 @@ impl NpyArray {
                     .map(|c| i64::from_le_bytes([c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7]]))
                     .collect(),
             ),
-            other => return Err(bad(&format!("unsupported dtype {other}"))),
+            other => {
+                return Err(bad(&format!("unsupported dtype {other:?}: expected '<f2' or '<f4' (or '<i8')")))
+            }
         };
         Ok(NpyArray { shape, data })
     }
