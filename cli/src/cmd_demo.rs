@@ -21,7 +21,7 @@ use lidar2map::metrics::IouAccumulator;
 use lidar2map::{Error, Result};
 use lidar2map_export::data::nuscenes::NuScenesDataset;
 use lidar2map_export::data::source::Dataset;
-use lidar2map_export::data::split::split_scenes;
+use lidar2map_export::data::split::{held_out_towns, split_scenes};
 use lidar2map_export::data::synth::{generate, GenerateConfig};
 use lidar2map_export::onnx::int8::Int8Options;
 use lidar2map_export::onnx::{write_atomic, DEFAULT_CALIBRATION_FRAMES};
@@ -153,12 +153,7 @@ fn summary_of_data(dir: &Path) -> Result<String> {
     let dataset = NuScenesDataset::open(dir, VERSION)?;
     let scenes = dataset.scene_names();
     let split = split_scenes(dir, &scenes, 0.2)?;
-    let splits = dir.join("splits.json");
-    let held_out: Vec<String> = std::fs::read(&splits)
-        .ok()
-        .and_then(|b| serde_json::from_slice::<serde_json::Value>(&b).ok())
-        .and_then(|v| serde_json::from_value(v["held_out_towns"].clone()).ok())
-        .unwrap_or_default();
+    let held_out = held_out_towns(dir)?;
     let towns =
         if held_out.is_empty() { String::new() } else { format!(" (held-out town {})", held_out.join(", ")) };
     Ok(format!("{} training and {} validation scenes{towns}", split.train.len(), split.val.len()))

@@ -23,6 +23,8 @@ pub struct SceneSplit {
 struct SplitsFile {
     train: Vec<String>,
     val: Vec<String>,
+    #[serde(default)]
+    held_out_towns: Vec<String>,
 }
 
 /// FNV-1a, 64 bit.
@@ -67,10 +69,7 @@ pub fn split_by_hash(scenes: &[String], val_fraction: f64) -> Result<SceneSplit>
 /// dataset are skipped, so the official full-dataset lists work on a subset; dataset scenes
 /// the file does not list are left out). A scene listed in both parts is an error.
 pub fn split_from_file(path: &Path, scenes: &[String]) -> Result<SceneSplit> {
-    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
-    let file: SplitsFile = serde_json::from_slice(&bytes).map_err(|e| {
-        Error::format(path, format!("expected {{\"train\": [names], \"val\": [names]}}: {e}"))
-    })?;
+    let file = read_splits_file(path)?;
     let train: HashSet<&str> = file.train.iter().map(String::as_str).collect();
     let val: HashSet<&str> = file.val.iter().map(String::as_str).collect();
     if let Some(both) = train.intersection(&val).next() {
@@ -95,6 +94,22 @@ pub fn split_scenes(dataroot: &Path, scenes: &[String], val_fraction: f64) -> Re
     } else {
         split_by_hash(scenes, val_fraction)
     }
+}
+
+/// The towns `<dataroot>/splits.json` holds out of training (`held_out_towns`, written by
+/// `generate --held-out-town`); empty without the file or the key.
+pub fn held_out_towns(dataroot: &Path) -> Result<Vec<String>> {
+    let path = dataroot.join("splits.json");
+    if !path.is_file() {
+        return Ok(Vec::new());
+    }
+    Ok(read_splits_file(&path)?.held_out_towns)
+}
+
+fn read_splits_file(path: &Path) -> Result<SplitsFile> {
+    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+    serde_json::from_slice(&bytes)
+        .map_err(|e| Error::format(path, format!("expected {{\"train\": [names], \"val\": [names]}}: {e}")))
 }
 
 #[cfg(test)]
