@@ -62,6 +62,29 @@ fn infer_writes_the_picture_and_labels_and_reports_each_stage() {
     assert!(values.iter().all(|&v| v < 4));
 }
 
+/// A model with a ground level (the edge student's): `infer` says what the sweep's ground was
+/// and what it was brought to.
+#[test]
+fn infer_reports_the_ground_level_of_a_levelled_model() {
+    let dir = tempfile::tempdir().unwrap();
+    let models = export_untrained(&StudentConfig::edge(), 3, dir.path()).unwrap();
+    let map = dir.path().join("map.png");
+    let sweep = nuscenes_sweep();
+    let args = ["--model", models.fp16.to_str().unwrap(), "--points", sweep.to_str().unwrap()];
+    let out =
+        infer(&[&args[..], &["--ego-from-sensor", LIDAR2EGO, "--out", map.to_str().unwrap()]].concat(), &[]);
+    let (stdout, stderr) = text(&out);
+    assert!(out.status.success(), "{stdout}\n{stderr}");
+    assert!(stdout.contains(", ground brought to 0.047"), "{stdout}");
+    let line = stdout
+        .lines()
+        .find(|l| l.starts_with("intensity: ground level "))
+        .unwrap_or_else(|| panic!("{stdout}"));
+    // The nuScenes road: about 11 of 255.
+    let median: f32 = line["intensity: ground level ".len()..].split(' ').next().unwrap().parse().unwrap();
+    assert!((0.02..0.08).contains(&median), "{line}");
+}
+
 /// `--truth-geojson`: the nuScenes sample scored against the onenorth drivable area it lies in.
 #[test]
 fn truth_geojson_scores_the_boundary_against_the_drivable_area_contours() {

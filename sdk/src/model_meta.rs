@@ -33,8 +33,10 @@ pub const INPUT_POINT_CELL_INDEX: &str = "point_cell_index";
 pub const OUTPUT_LOGITS: &str = "logits";
 
 /// Version of this metadata schema. Version 2 added [`IntensitySpec`] (`lidar2map.intensity`);
-/// version 1 files still load, as [`IntensitySpec::format_1`].
-pub const FORMAT_VERSION: u32 = 2;
+/// version 1 files still load, as [`IntensitySpec::format_1`]. Version 3 added the optional
+/// [`IntensitySpec::ground_level`] (an SDK of version 2 would ignore it and feed such a model
+/// wrong intensities, so it refuses the file instead); version 2 files load without one.
+pub const FORMAT_VERSION: u32 = 3;
 
 /// The oldest metadata schema this SDK loads.
 pub const OLDEST_FORMAT_VERSION: u32 = 1;
@@ -116,11 +118,13 @@ pub struct Calibration {
 }
 
 /// How a model's `intensity` point feature relates to the points it is given (key
-/// `lidar2map.intensity`, JSON `{"points": "reflectivity_0_1", "feature_scale": 255.0}`).
+/// `lidar2map.intensity`, JSON `{"points": "reflectivity_0_1", "feature_scale": 255.0}`, and
+/// `"ground_level": 0.047` from format version 3 when the model has one).
 ///
 /// The SDK's readers give every point's intensity as reflectivity on 0..1
-/// ([`crate::points::intensity`]); the feature is that times `feature_scale`, applied by
-/// [`crate::points::intensity::scaled_for_model`] in training and in the engine alike. The
+/// ([`crate::points::intensity`]); the feature is that times `feature_scale` (divided first by
+/// the frame's ground level when `ground_level` is set), applied by
+/// [`crate::points::intensity::for_model`] in training and in the engine alike. The
 /// scale is a training choice: 255 keeps the feature on the range of the coordinates (a
 /// 0..1 feature beside metres learns far more slowly at the demo's budgets).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -130,12 +134,26 @@ pub struct IntensitySpec {
     pub points: String,
     /// The factor from the points' intensity to the feature (finite, greater than 0).
     pub feature_scale: f32,
+    /// The reflectivity (0..1) each frame's ground returns are brought to before the scale
+    /// ([`crate::points::intensity::ground_median`]); `None`: the intensity as read.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub ground_level: Option<f32>,
 }
 
 impl IntensitySpec {
     /// Reflectivity 0..1 scaled by `feature_scale`.
     pub fn reflectivity(feature_scale: f32) -> Self {
-        IntensitySpec { points: crate::points::intensity::INTENSITY_CONVENTION.into(), feature_scale }
+        IntensitySpec {
+            points: crate::points::intensity::INTENSITY_CONVENTION.into(),
+            feature_scale,
+            ground_level: None,
+        }
+    }
+
+    /// The same with each frame's ground returns brought to `ground_level` (0..1).
+    pub fn with_ground_level(mut self, ground_level: f32) -> Self {
+        self.ground_level = Some(ground_level);
+        self
     }
 
     /// What a model of format version 1 (no `lidar2map.intensity`) was trained on: nuScenes'
@@ -264,13 +282,23 @@ impl ModelMeta {
             }
             (_, Some(text)) => {
                 let expected = format!(
-                    "{{\"points\": \"{}\", \"feature_scale\": a number > 0}}",
-                    crate::points::intensity::INTENSITY_CONVENTION
+                    "{{\"points\": \"{}\", \"feature_scale\": a number > 0{}}}",
+                    crate::points::intensity::INTENSITY_CONVENTION,
+                    if format_version >= 3 {
+                        ", optionally \"ground_level\": a number in (0, 1]"
+                    } else {
+                        " (no ground_level before format version 3)"
+                    }
                 );
                 let spec: IntensitySpec =
                     serde_json::from_str(text).map_err(|_| parse("intensity", &expected))?;
+                let level_ok = match spec.ground_level {
+                    None => true,
+                    Some(level) => format_version >= 3 && level > 0.0 && level <= 1.0,
+                };
                 if spec.points != crate::points::intensity::INTENSITY_CONVENTION
                     || !(spec.feature_scale.is_finite() && spec.feature_scale > 0.0)
+                    || !level_ok
                 {
                     return Err(parse("intensity", &expected));
                 }
@@ -436,7 +464,7 @@ mod tests {
         let mut props: HashMap<_, _> = m.to_props().into_iter().collect();
         props.insert("lidar2map.format_version".into(), "7".into());
         let e = ModelMeta::from_props(Path::new("m.onnx"), &props).unwrap_err().to_string();
-        assert!(e.contains("expected 1..=2, found 7 (a newer lidar2map"), "{e}");
+        assert!(e.contains("expected 1..=3, found 7 (a newer lidar2map"), "{e}");
     }
 
     #[test]
@@ -470,5 +498,30 @@ mod tests {
         v1_with_key.insert("lidar2map.intensity".into(), props["lidar2map.intensity"].clone());
         let e = ModelMeta::from_props(Path::new("m.onnx"), &v1_with_key).unwrap_err().to_string();
         assert!(e.contains("version-1"), "{e}");
+    }
+
+    #[test]
+    fn a_ground_level_round_trips_from_version_3_and_is_refused_before() {
+        let m =
+            ModelMeta { intensity: IntensitySpec::reflectivity(255.0).with_ground_level(0.047), ..meta() };
+        let props: HashMap<_, _> = m.to_props().into_iter().collect();
+        let text = r#"{"points":"reflectivity_0_1","feature_scale":255.0,"ground_level":0.047}"#;
+        assert_eq!(props["lidar2map.intensity"], text);
+        assert_eq!(ModelMeta::from_props(Path::new("m.onnx"), &props).unwrap(), m);
+        for bad in ["0.0", "1.5", "-0.1", "\"bright\""] {
+            let mut other = props.clone();
+            let value = text.replace("0.047", bad);
+            other.insert("lidar2map.intensity".into(), value.clone());
+            let e = ModelMeta::from_props(Path::new("m.onnx"), &other).unwrap_err().to_string();
+            assert!(e.contains("ground_level") && e.contains("(0, 1]") && e.contains(&value), "{e}");
+        }
+        // A version-2 file: loads without a level, and may not carry one.
+        let mut v2: HashMap<_, _> = meta().to_props().into_iter().collect();
+        v2.insert("lidar2map.format_version".into(), "2".into());
+        let loaded = ModelMeta::from_props(Path::new("m.onnx"), &v2).unwrap();
+        assert_eq!(loaded.intensity, IntensitySpec::reflectivity(255.0));
+        v2.insert("lidar2map.intensity".into(), text.into());
+        let e = ModelMeta::from_props(Path::new("m.onnx"), &v2).unwrap_err().to_string();
+        assert!(e.contains("no ground_level before format version 3"), "{e}");
     }
 }

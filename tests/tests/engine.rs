@@ -9,7 +9,7 @@ use lidar2map::local_map::LocalMap;
 use lidar2map::model_meta::{map_classes, IntensitySpec, ModelMeta, Precision};
 use lidar2map::pillars::{pillarize, Pillarizer};
 use lidar2map::points::budget::fit_to_budget;
-use lidar2map::points::intensity::scaled_for_model;
+use lidar2map::points::intensity;
 use lidar2map::points::{read_points, Point, PointFormat};
 use lidar2map::render::{read_labels_png, render_local_map, write_labels_png};
 use lidar2map::ErrorCode;
@@ -35,9 +35,9 @@ fn save_proto(model: &ModelProto, path: &Path) -> PathBuf {
 }
 
 /// `points` (intensity 0..1, as the readers give it) as `engine` pillarizes them: intensity
-/// times the model's feature scale.
+/// as the model's feature.
 fn for_model(engine: &Engine, points: &[Point]) -> Vec<Point> {
-    scaled_for_model(Cow::Borrowed(points), engine.meta().intensity.feature_scale).into_owned()
+    intensity::for_model(Cow::Borrowed(points), &engine.meta().intensity).into_owned()
 }
 
 /// Deterministic pseudo-random model inputs: `n` points with features in [-1, 1).
@@ -159,7 +159,29 @@ fn the_intensity_feature_scale_of_the_metadata_is_applied_and_version_1_models_l
     let max_diff = on_stored.iter().zip(&on_unit).map(|(a, b)| (a - b).abs()).fold(0.0f32, f32::max);
     assert!(max_diff > 1e-3, "the feature scale must change the logits, max diff {max_diff}");
 
-    // A version-2 file without the key is refused, saying how to fix it.
+    // A model with a ground level: each frame's ground returns are brought to it, so a sensor
+    // of half the gain gives the same map; the features are the sweep's times 255 x level /
+    // its ground median.
+    let mut levelled = current.meta().clone();
+    levelled.intensity = IntensitySpec::reflectivity(255.0).with_ground_level(0.047);
+    let levelled = Engine::builder(with_meta(&levelled, "levelled.onnx")).commit().unwrap();
+    let dim: Vec<Point> = points.iter().map(|p| Point { intensity: p.intensity * 0.5, ..*p }).collect();
+    let (on_points, _) = levelled.infer_points(&points).unwrap();
+    let (on_dim, _) = levelled.infer_points(&dim).unwrap();
+    assert_eq!(on_points.labels(), on_dim.labels());
+    let max_points = current.meta().sweeps.max_points as usize;
+    let median = intensity::ground_median(&fit_to_budget(&points, &grid, max_points).0).unwrap();
+    assert!((0.01..0.2).contains(&median), "the nuScenes road's level: {median}");
+    let factor = 255.0 * (0.047 / median);
+    let by_hand: Vec<Point> =
+        points.iter().map(|p| Point { intensity: p.intensity * factor, ..*p }).collect();
+    let on_levelled = current.run_logits(&pillarize(&by_hand, &grid).unwrap()).unwrap();
+    let expected = LocalMap::from_logits(grid, classes.clone(), &on_levelled).unwrap();
+    assert_eq!(on_points.labels(), expected.labels());
+    let max_diff = on_stored.iter().zip(&on_levelled).map(|(a, b)| (a - b).abs()).fold(0.0f32, f32::max);
+    assert!(max_diff > 1e-3, "the ground level must change the logits, max diff {max_diff}");
+
+    // A file of version 2 or later without the key is refused, saying how to fix it.
     let mut proto = load_proto(&models.fp32);
     rewrite::set_metadata(&mut proto, current.meta());
     proto.metadata_props.retain(|p| p.key != "lidar2map.intensity");

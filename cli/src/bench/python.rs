@@ -155,11 +155,9 @@ fn write_inputs(sdk: &SdkRun, dir: &Path) -> Result<Inputs> {
         features: dir.join("features.npy"),
         cells: dir.join("cells.npy"),
     };
-    // The cloud as the engine pillarizes it: intensity times the model's feature scale.
-    let cloud = lidar2map::points::intensity::scaled_for_model(
-        std::borrow::Cow::Borrowed(&sdk.cloud),
-        sdk.meta.intensity.feature_scale,
-    );
+    // The cloud as the engine pillarizes it: intensity as the model's feature.
+    let cloud =
+        lidar2map::points::intensity::for_model(std::borrow::Cow::Borrowed(&sdk.cloud), &sdk.meta.intensity);
     let flat: Vec<f32> =
         cloud.iter().flat_map(|p| [p.x_m, p.y_m, p.z_m, p.intensity, p.time_lag_s]).collect();
     NpyArray { shape: vec![cloud.len(), 5], data: NpyData::F32(flat) }.write(&files.cloud)?;

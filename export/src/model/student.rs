@@ -92,9 +92,23 @@ pub struct StudentConfig {
     /// puts it on the scale of the coordinates; at 1 the demo's 300 steps learn little.
     #[config(default = 255.0)]
     pub intensity_feature_scale: f32,
+    /// Each frame's ground returns are brought to this reflectivity (0..1) before the scale
+    /// ([`lidar2map::points::intensity::for_model`]), so that a sensor's gain does not move
+    /// the feature; `None` (configurations written before it too): the intensity as read.
+    #[config(default = "None")]
+    pub intensity_ground_level: Option<f32>,
 }
 
 impl StudentConfig {
+    /// The intensity contract this student is trained with, as its exported metadata states it.
+    pub fn intensity_spec(&self) -> lidar2map::model_meta::IntensitySpec {
+        let spec = lidar2map::model_meta::IntensitySpec::reflectivity(self.intensity_feature_scale);
+        match self.intensity_ground_level {
+            Some(level) => spec.with_ground_level(level),
+            None => spec,
+        }
+    }
+
     /// The paper's map setting: 0.15 m cells over 60 m x 30 m (200 x 400), 4 map classes,
     /// 6-layer BEV-FPD (about 39.9M parameters).
     pub fn map_setting() -> Self {
@@ -125,10 +139,13 @@ impl StudentConfig {
     /// The edge student for CPUs and small SoCs: the map setting's 60 m x 30 m extent and 4 map
     /// classes at 0.5 m (60 x 120 cells, the vehicle setting 2 resolution), [`StudentWidths::edge`]
     /// and a 3-layer BEV-FPD (about 0.21M parameters, 0.41 GMAC per frame); the choice was measured with
-    /// `lidar2map bench` against the 35 FPS target on 2 CPU cores (2 threads).
+    /// `lidar2map bench` against the 35 FPS target on 2 CPU cores (2 threads). Each frame's ground
+    /// is brought to [`lidar2map::points::intensity::ASPHALT_LEVEL`] (the demo's student is the
+    /// one run on other sensors' sweeps).
     pub fn edge() -> Self {
         let grid = GridSpec { resolution_m: 0.5, ..GridSpec::MAP_SETTING };
         StudentConfig::new(grid, map_classes(), 3, StudentWidths::edge())
+            .with_intensity_ground_level(Some(lidar2map::points::intensity::ASPHALT_LEVEL))
     }
 
     /// A preset by name ([`PRESETS`], the names `lidar2map train --preset` takes too, or an
@@ -170,6 +187,13 @@ impl StudentConfig {
                 "student config widths: expected every width in 1..=4096, found {:?}",
                 self.widths
             )));
+        }
+        if let Some(level) = self.intensity_ground_level {
+            if !(level > 0.0 && level <= 1.0) {
+                return Err(Error::InvalidArgument(format!(
+                    "student config intensity_ground_level: expected a reflectivity in (0, 1], found {level}"
+                )));
+            }
         }
         Ok(())
     }
@@ -462,6 +486,15 @@ mod tests {
         let mut bad = StudentConfig::cpu_small();
         bad.classes.truncate(1);
         assert!(bad.init(&Device::flex()).is_err());
+        let mut bad = StudentConfig::cpu_small();
+        bad.intensity_ground_level = Some(1.5);
+        let e = bad.validate().unwrap_err().to_string();
+        assert!(e.contains("intensity_ground_level") && e.contains("found 1.5"), "{e}");
+        // A configuration written before the ground level reads as without one.
+        let mut old: serde_json::Value = serde_json::to_value(StudentConfig::cpu_small()).unwrap();
+        old.as_object_mut().unwrap().remove("intensity_ground_level");
+        std::fs::write(&path, old.to_string()).unwrap();
+        assert_eq!(StudentConfig::load_checked(&path).unwrap().intensity_ground_level, None);
         std::fs::write(&path, "{\"grid\": 3}").unwrap();
         let e = StudentConfig::load_checked(&path).unwrap_err().to_string();
         assert!(e.contains("student.config.json"), "{e}");

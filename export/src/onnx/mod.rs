@@ -17,9 +17,7 @@ pub mod verify;
 
 use std::path::{Path, PathBuf};
 
-use lidar2map::model_meta::{
-    Calibration, IntensitySpec, ModelMeta, Precision, SweepSpec, FORMAT_VERSION, POINT_FEATURES,
-};
+use lidar2map::model_meta::{Calibration, ModelMeta, Precision, SweepSpec, FORMAT_VERSION, POINT_FEATURES};
 use lidar2map::{Error, Result};
 use onnx_ir::{Message, ModelProto};
 
@@ -100,7 +98,7 @@ pub fn meta_for(config: &StudentConfig, checkpoint: &str) -> ModelMeta {
         point_features: POINT_FEATURES.iter().map(|s| s.to_string()).collect(),
         sweeps: SweepSpec::REFERENCE,
         precision: Precision::Fp32,
-        intensity: IntensitySpec::reflectivity(config.intensity_feature_scale),
+        intensity: config.intensity_spec(),
         train_config: serde_json::to_string(config).unwrap_or_default(),
         checkpoint: checkpoint.to_string(),
         calibration: None,

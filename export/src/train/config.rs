@@ -448,6 +448,7 @@ mod tests {
             assert_eq!(trained.grid, exported.grid, "{name}");
             assert_eq!(trained.classes, exported.classes, "{name}");
             assert_eq!(trained.fpd_layers, exported.fpd_layers, "{name}");
+            assert_eq!(trained.intensity_spec(), exported.intensity_spec(), "{name}");
             if name != "cpu_small" {
                 assert_eq!(trained.widths, exported.widths, "{name}");
             }

@@ -11,7 +11,7 @@ use std::sync::Arc;
 use indicatif::{ProgressBar, ProgressStyle};
 use lidar2map::pillars::pillarize;
 use lidar2map::points::budget::fit_to_budget;
-use lidar2map::points::intensity::scaled_for_model;
+use lidar2map::points::intensity::for_model;
 use lidar2map::sweeps::{accumulate_sweeps, Sweep};
 use lidar2map::{Error, Result};
 use rayon::prelude::*;
@@ -236,6 +236,7 @@ pub fn cache_key(config: &TrainConfig, version: &str) -> String {
         "raster": format!("{:?}", RasterOptions::for_resolution(config.student.grid.resolution_m)),
         "intensity": lidar2map::points::intensity::INTENSITY_CONVENTION,
         "intensity_feature_scale": config.student.intensity_feature_scale,
+        "intensity_ground_level": config.student.intensity_ground_level,
     });
     format!("{:016x}", fnv1a(parts.to_string().as_bytes()))
 }
@@ -261,7 +262,7 @@ pub fn prepare_frame(
     let sweeps: Vec<Sweep<'_>> = sample.sweeps.iter().map(LidarSweep::as_sweep).collect();
     let accumulated = accumulate_sweeps(&sweeps, &config.sweeps)?;
     let (kept, _) = fit_to_budget(&accumulated.points_in_ego, &grid, config.sweeps.max_points as usize);
-    let points = scaled_for_model(kept, config.student.intensity_feature_scale);
+    let points = for_model(kept, &config.student.intensity_spec());
     let pillars = pillarize(&points, &grid)?;
     let labels = match (sample.map, sample.vehicles) {
         (Some(map), _) => map.labels,

@@ -11,7 +11,7 @@ use crate::local_map::LocalMap;
 use crate::model_meta::Precision;
 use crate::pillars::{PillarStats, Pillarizer, Pillars};
 use crate::points::budget::fit_to_budget;
-use crate::points::intensity::scaled_for_model;
+use crate::points::intensity::for_model;
 use crate::points::Point;
 
 /// Time spent in each stage of [`Engine::infer_points`], and what happened to the points.
@@ -88,7 +88,7 @@ impl Engine {
     /// Runs the model on pillars (made on this model's grid) and returns the raw logits. The
     /// features may be f32 or, for an FP16 model, f16 ([`Pillars::features_f16`]). The
     /// pillars' intensity must already be on the model's scale
-    /// ([`crate::points::intensity::scaled_for_model`]).
+    /// ([`crate::points::intensity::for_model`]).
     ///
     /// # Shapes
     /// - returns `[classes, rows, cols]`.
@@ -112,8 +112,8 @@ impl Engine {
 
     /// The whole frame: fits the points to the model's `sweeps.max_points`
     /// ([`crate::points::budget::fit_to_budget`]: points outside the grid first, then older
-    /// sweeps, the sweep that crosses the budget thinned evenly), scales the intensity (0..1, as the readers give it) by
-    /// the model's [`crate::model_meta::IntensitySpec`], pillarizes on the model's grid,
+    /// sweeps, the sweep that crosses the budget thinned evenly), turns the intensity (0..1, as the readers give it) into
+    /// the model's feature ([`crate::model_meta::IntensitySpec`]: its scale, and its ground level), pillarizes on the model's grid,
     /// runs, and returns the local map with the time of each stage.
     ///
     /// # Errors
@@ -122,7 +122,7 @@ impl Engine {
         let t0 = Instant::now();
         let max_points = self.meta.sweeps.max_points as usize;
         let (kept, budget) = fit_to_budget(points_in_ego, &self.meta.grid, max_points);
-        let kept = scaled_for_model(kept, self.meta.intensity.feature_scale);
+        let kept = for_model(kept, &self.meta.intensity);
         let (run, stats, num_pillars, t1) =
             self.pillarizers.with_pillars(&kept, &self.meta.grid, self.meta.precision, |pillars| {
                 let t1 = Instant::now();

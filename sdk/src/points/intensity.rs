@@ -22,10 +22,25 @@
 //! Points given directly to the SDK (Rust [`super::Point`] slices, C point buffers) must
 //! follow the convention too; the C ABI's point buffer names its full scale
 //! (`intensity_full_scale`).
+//!
+//! # What a model is given
+//! A model's `intensity` feature is the points' reflectivity times the model's
+//! [`IntensitySpec::feature_scale`], and, when the model was trained with a
+//! [`IntensitySpec::ground_level`], divided first by the frame's own *ground level*: the median
+//! reflectivity of its ground returns ([`ground_median`]: points within
+//! [`GROUND_BAND_M`] of the ego frame's z = 0 and [`GROUND_RANGE_M`] of the ego, mostly road
+//! surface), so that the road reads at the model's `ground_level` whatever the sensor's gain.
+//! Real sensors disagree on the level by a factor of two and more (Argoverse 2's VLP-32Cs return
+//! asphalt at about 7 of 255 where nuScenes' HDL-32E gives about 11), and a model that learnt
+//! materials by their absolute reflectivity reads a real sidewalk as asphalt; the contrast
+//! between materials is what the ground level keeps. A frame with fewer than
+//! [`MIN_GROUND_POINTS`] ground returns, or a dark ground (median 0), is not normalised.
+//! [`for_model`] does all of it, in training and in the engine alike.
 
 use std::borrow::Cow;
 
 use super::Point;
+use crate::model_meta::IntensitySpec;
 
 /// The convention's name, as written into a model's `lidar2map.intensity` metadata.
 pub const INTENSITY_CONVENTION: &str = "reflectivity_0_1";
@@ -50,16 +65,78 @@ pub fn full_scale_by_range(points: &[Point]) -> f32 {
     }
 }
 
-/// The points with their intensity multiplied by a model's `feature_scale`
-/// ([`crate::model_meta::IntensitySpec`]): what training pillarizes and what the engine
-/// pillarizes, so both give a model the same features. Borrowed when the scale is 1.
-pub fn scaled_for_model(points: Cow<'_, [Point]>, feature_scale: f32) -> Cow<'_, [Point]> {
-    if feature_scale == 1.0 {
-        return points;
+/// A ground level for models ([`IntensitySpec::ground_level`]): 12 of 255, about what asphalt
+/// returns to nuScenes' HDL-32E (the nuScenes sample's road: a median of 11) and to the synthetic
+/// world's nominal sensor (11), so such a model sees nuScenes-like sweeps nearly as read.
+pub const ASPHALT_LEVEL: f32 = 12.0 / 255.0;
+
+/// Ground returns for [`ground_median`]: `|z_m|` below this, ego frame (m).
+pub const GROUND_BAND_M: f32 = 0.3;
+
+/// Ground returns for [`ground_median`]: horizontally within this of the ego (m).
+pub const GROUND_RANGE_M: f32 = 40.0;
+
+/// A frame with fewer ground returns than this is not normalised ([`for_model`]).
+pub const MIN_GROUND_POINTS: usize = 200;
+
+/// At most this many ground returns are sampled for [`ground_median`] (evenly, every k-th in
+/// input order): a median of 8,192 samples is as good a level as the whole frame's (the readers'
+/// intensities come in steps of 1/255, and the median of 8,192 rarely moves by one), and the
+/// selection on a 120,000-point frame takes about 0.1 ms instead of 0.5.
+pub const MAX_GROUND_SAMPLES: usize = 8192;
+
+/// The frame's ground level: the median intensity of the points within [`GROUND_BAND_M`] of
+/// z = 0 and [`GROUND_RANGE_M`] of the ego (the upper median for an even count; of every k-th
+/// such point in input order when there are more than [`MAX_GROUND_SAMPLES`], k the smallest
+/// that leaves at most that many), or `None` with fewer than [`MIN_GROUND_POINTS`] of them.
+/// Points in the keyframe's ego frame.
+pub fn ground_median(points_in_ego: &[Point]) -> Option<f32> {
+    let range_sq = GROUND_RANGE_M * GROUND_RANGE_M;
+    // One branch-free pass: every intensity is written, the count moves on for ground returns.
+    let mut ground = vec![0.0f32; points_in_ego.len()];
+    let mut count = 0;
+    for p in points_in_ego {
+        let is_ground = (p.z_m.abs() < GROUND_BAND_M)
+            & (p.x_m * p.x_m + p.y_m * p.y_m < range_sq)
+            & p.intensity.is_finite();
+        ground[count] = p.intensity;
+        count += is_ground as usize;
     }
-    let mut owned = points.into_owned();
+    if count < MIN_GROUND_POINTS {
+        return None;
+    }
+    let stride = count.div_ceil(MAX_GROUND_SAMPLES);
+    let samples = count.div_ceil(stride);
+    for i in 1..samples {
+        ground[i] = ground[i * stride];
+    }
+    ground.truncate(samples);
+    let middle = ground.len() / 2;
+    let (_, median, _) = ground.select_nth_unstable_by(middle, f32::total_cmp);
+    Some(*median)
+}
+
+/// The factor from the points' intensity (0..1) to the model's `intensity` feature for this
+/// frame: `feature_scale`, times `ground_level / ground_median` when the model has a ground
+/// level and the frame a positive [`ground_median`] (see the [module docs](self)).
+pub fn feature_factor(points_in_ego: &[Point], spec: &IntensitySpec) -> f32 {
+    match spec.ground_level.and_then(|level| Some((level, ground_median(points_in_ego)?))) {
+        Some((level, median)) if median > 0.0 => spec.feature_scale * (level / median),
+        _ => spec.feature_scale,
+    }
+}
+
+/// The points with their intensity as the model's `intensity` feature
+/// ([`feature_factor`]): what training pillarizes and what the engine pillarizes, so both give
+/// a model the same features. Borrowed when the factor is 1.
+pub fn for_model<'a>(points_in_ego: Cow<'a, [Point]>, spec: &IntensitySpec) -> Cow<'a, [Point]> {
+    let factor = feature_factor(&points_in_ego, spec);
+    if factor == 1.0 {
+        return points_in_ego;
+    }
+    let mut owned = points_in_ego.into_owned();
     for p in &mut owned {
-        p.intensity *= feature_scale;
+        p.intensity *= factor;
     }
     Cow::Owned(owned)
 }
@@ -96,9 +173,103 @@ mod tests {
     #[test]
     fn scaling_for_a_model_multiplies_and_borrows_at_1() {
         let points = cloud(&[0.5, 1.0]);
-        assert!(matches!(scaled_for_model(Cow::Borrowed(&points), 1.0), Cow::Borrowed(_)));
-        let scaled = scaled_for_model(Cow::Borrowed(&points), 255.0);
+        let unit = IntensitySpec::reflectivity(1.0);
+        assert!(matches!(for_model(Cow::Borrowed(&points), &unit), Cow::Borrowed(_)));
+        let scaled = for_model(Cow::Borrowed(&points), &IntensitySpec::reflectivity(255.0));
         assert_eq!(scaled.iter().map(|p| p.intensity).collect::<Vec<_>>(), [127.5, 255.0]);
+        // Too few ground returns for a level: the plain scale.
+        let levelled = IntensitySpec::reflectivity(255.0).with_ground_level(0.05);
+        assert_eq!(for_model(Cow::Borrowed(&points), &levelled), scaled);
+    }
+
+    /// A road of 300 returns at `road` and 100 at `paint`, a wall of 50 at 0.9 above the band
+    /// and 50 road returns beyond the range, all times `gain`.
+    fn street(road: f32, paint: f32, gain: f32) -> Vec<Point> {
+        let at = |x_m: f32, z_m: f32, intensity: f32| Point {
+            x_m,
+            y_m: 1.0,
+            z_m,
+            intensity: intensity * gain,
+            time_lag_s: 0.0,
+        };
+        let mut points = Vec::new();
+        for i in 0..300 {
+            points.push(at(i as f32 * 0.1, -0.05 + (i % 7) as f32 * 0.02, road));
+        }
+        for i in 0..100 {
+            points.push(at(i as f32 * 0.2, 0.0, paint));
+        }
+        for i in 0..50 {
+            points.push(at(10.0, 0.5 + i as f32 * 0.1, 0.9));
+            points.push(at(45.0 + i as f32, 0.0, 0.9));
+        }
+        points
+    }
+
+    #[test]
+    fn the_ground_level_is_the_median_of_the_near_ground_returns() {
+        assert_eq!(ground_median(&street(0.03, 0.4, 1.0)), Some(0.03));
+        // Returns above the band and beyond the range do not count, however many.
+        let mut road = street(0.03, 0.4, 1.0)[..300].to_vec();
+        for i in 0..400 {
+            road.push(Point { x_m: 3.0, z_m: 0.3 + i as f32 * 0.01, intensity: 0.9, ..Point::default() });
+            road.push(Point { x_m: 28.3, y_m: -28.3, intensity: 0.9, ..Point::default() });
+        }
+        assert_eq!(ground_median(&road), Some(0.03));
+        assert_eq!(ground_median(&street(0.03, 0.4, 1.0)[..150]), None);
+        let mut nan = street(0.03, 0.4, 1.0);
+        nan.iter_mut().take(250).for_each(|p| p.intensity = f32::NAN);
+        assert_eq!(ground_median(&nan), None);
+    }
+
+    #[test]
+    fn a_large_frame_is_sampled_to_nearly_the_same_level() {
+        // 30,000 ground returns over 0..99 of 255 in a pseudo-random order, and 30,000 above the band.
+        let mut points = Vec::new();
+        let mut state = 0x9e37_79b9_7f4a_7c15u64;
+        for i in 0..30_000u32 {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            let level = (state % 100) as f32 / 255.0;
+            points.push(Point {
+                x_m: (i % 50) as f32 * 0.5,
+                y_m: 2.0,
+                z_m: 0.0,
+                intensity: level,
+                time_lag_s: 0.0,
+            });
+            points.push(Point { x_m: 5.0, y_m: 2.0, z_m: 1.5, intensity: 1.0, time_lag_s: 0.0 });
+        }
+        let mut exact: Vec<f32> = points.iter().filter(|p| p.z_m == 0.0).map(|p| p.intensity).collect();
+        exact.sort_by(f32::total_cmp);
+        let sampled = ground_median(&points).unwrap();
+        assert!(
+            (sampled - exact[exact.len() / 2]).abs() <= 1.0 / 255.0 + 1e-6,
+            "{sampled} vs {}",
+            exact[exact.len() / 2]
+        );
+    }
+
+    #[test]
+    fn a_ground_level_makes_the_feature_independent_of_the_sensor_gain() {
+        let spec = IntensitySpec::reflectivity(255.0).with_ground_level(0.05);
+        let features = |gain: f32| -> Vec<f32> {
+            for_model(Cow::Owned(street(0.03, 0.3, gain)), &spec).iter().map(|p| p.intensity).collect()
+        };
+        let (bright, dark) = (features(1.0), features(0.25));
+        // The road reads at the level (x 255), paint keeps its contrast of 10 to the road.
+        assert!((bright[0] - 0.05 * 255.0).abs() < 1e-3, "{}", bright[0]);
+        assert!((bright[300] - 0.5 * 255.0).abs() < 1e-2, "{}", bright[300]);
+        for (b, d) in bright.iter().zip(&dark) {
+            assert!((b - d).abs() <= 1e-4 * b.abs().max(1.0), "{b} vs {d}");
+        }
+        // Without a level the gain passes through; a dark ground is left alone.
+        let plain = for_model(Cow::Owned(street(0.03, 0.3, 0.25)), &IntensitySpec::reflectivity(255.0));
+        assert!((plain[0].intensity - 0.03 * 0.25 * 255.0).abs() < 1e-4);
+        let black = for_model(Cow::Owned(street(0.0, 0.0, 1.0)), &spec);
+        assert_eq!(black[0].intensity, 0.0);
+        assert_eq!(black[450].intensity, 0.9 * 255.0);
     }
 
     #[test]
