@@ -34,7 +34,8 @@
 //! asphalt at about 7 of 255 where nuScenes' HDL-32E gives about 11), and a model that learnt
 //! materials by their absolute reflectivity reads a real sidewalk as asphalt; the contrast
 //! between materials is what the ground level keeps. A frame with fewer than
-//! [`MIN_GROUND_POINTS`] ground returns, or a dark ground (median 0), is not normalised.
+//! [`MIN_GROUND_POINTS`] ground returns, or a dark ground (median 0), is not normalised, and no
+//! frame is scaled by more than [`MAX_LEVEL_GAIN`] either way.
 //! [`for_model`] does all of it, in training and in the engine alike.
 
 use std::borrow::Cow;
@@ -116,12 +117,21 @@ pub fn ground_median(points_in_ego: &[Point]) -> Option<f32> {
     Some(*median)
 }
 
+/// The most a ground level changes a frame's intensities, up or down ([`feature_factor`]):
+/// sensors differ in gain by a factor of two or three; a ground far darker than that (a 16-bit
+/// channel whose road reads 3 of 65,535, say) would otherwise be multiplied into features an
+/// FP16 model cannot hold.
+pub const MAX_LEVEL_GAIN: f32 = 8.0;
+
 /// The factor from the points' intensity (0..1) to the model's `intensity` feature for this
-/// frame: `feature_scale`, times `ground_level / ground_median` when the model has a ground
-/// level and the frame a positive [`ground_median`] (see the [module docs](self)).
+/// frame: `feature_scale`, times `ground_level / ground_median` (kept within 1 / [`MAX_LEVEL_GAIN`]
+/// ..= [`MAX_LEVEL_GAIN`]) when the model has a ground level and the frame a positive
+/// [`ground_median`] (see the [module docs](self)).
 pub fn feature_factor(points_in_ego: &[Point], spec: &IntensitySpec) -> f32 {
     match spec.ground_level.and_then(|level| Some((level, ground_median(points_in_ego)?))) {
-        Some((level, median)) if median > 0.0 => spec.feature_scale * (level / median),
+        Some((level, median)) if median > 0.0 => {
+            spec.feature_scale * (level / median).clamp(1.0 / MAX_LEVEL_GAIN, MAX_LEVEL_GAIN)
+        }
         _ => spec.feature_scale,
     }
 }
@@ -270,6 +280,11 @@ mod tests {
         let black = for_model(Cow::Owned(street(0.0, 0.0, 1.0)), &spec);
         assert_eq!(black[0].intensity, 0.0);
         assert_eq!(black[450].intensity, 0.9 * 255.0);
+        // A ground 1,000 times darker than the level is raised by at most MAX_LEVEL_GAIN.
+        let dark = for_model(Cow::Owned(street(0.05e-3, 0.3, 1.0)), &spec);
+        assert_eq!(dark[450].intensity, 0.9 * 255.0 * MAX_LEVEL_GAIN);
+        let bright = for_model(Cow::Owned(street(0.9, 0.3, 1.0)), &spec);
+        assert_eq!(bright[0].intensity, 0.9 * 255.0 / MAX_LEVEL_GAIN);
     }
 
     #[test]
