@@ -152,26 +152,6 @@ pub fn run(args: &InferArgs) -> Result<()> {
         "intensity: stored values divided by {} (read as reflectivity 0..1)",
         cloud.intensity_full_scale
     );
-    if let Some(level) = meta.intensity.ground_level {
-        // What the engine does with these points: the ground of the points it keeps.
-        let (kept, _) = lidar2map::points::budget::fit_to_budget(
-            &accumulated.points_in_ego,
-            &meta.grid,
-            meta.sweeps.max_points as usize,
-        );
-        match lidar2map::points::intensity::ground_median(&kept) {
-            Some(median) if median > 0.0 => println!(
-                "intensity: ground level {:.4} (median of the returns near z = 0), brought to the model's {:.4} (x {:.2})",
-                median,
-                level,
-                level / median
-            ),
-            _ => println!(
-                "intensity: too few ground returns for a ground level (fewer than {} near z = 0, or all dark): used as read",
-                lidar2map::points::intensity::MIN_GROUND_POINTS
-            ),
-        }
-    }
     if args.ego_from_sensor.is_none() {
         if format == PointFormat::Av2Feather {
             println!(
@@ -184,6 +164,18 @@ pub fn run(args: &InferArgs) -> Result<()> {
     }
 
     let (map, timings) = engine.infer_points(&accumulated.points_in_ego)?;
+    if let Some(level) = meta.intensity.ground_level {
+        match timings.stats.levelling {
+            Some(l) => println!(
+                "intensity: ground level {:.4} (median of the returns near z = 0), brought to the model's {:.4} (x {:.2})",
+                l.ground_median, level, l.gain
+            ),
+            None => println!(
+                "intensity: too few ground returns for a ground level (fewer than {} near z = 0, or all dark): used as read",
+                lidar2map::points::intensity::MIN_GROUND_POINTS
+            ),
+        }
+    }
     let t = Instant::now();
     render_local_map(&map, Some(&accumulated.points_in_ego)).save_png(&args.out)?;
     if let Some(labels) = &args.labels {

@@ -11,7 +11,7 @@ use crate::local_map::LocalMap;
 use crate::model_meta::Precision;
 use crate::pillars::{PillarStats, Pillarizer, Pillars};
 use crate::points::budget::fit_to_budget;
-use crate::points::intensity::for_model;
+use crate::points::intensity::{for_model_levelled, Levelling};
 use crate::points::Point;
 
 /// Time spent in each stage of [`Engine::infer_points`], and what happened to the points.
@@ -40,7 +40,7 @@ impl FrameTimings {
 }
 
 /// What happened to one frame's points.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct FrameStats {
     /// Points given.
     pub points_given: usize,
@@ -54,6 +54,9 @@ pub struct FrameStats {
     pub pillarization: PillarStats,
     /// Non-empty pillars.
     pub pillars: usize,
+    /// How the frame's intensities were brought to the model's ground level (`None`: the model
+    /// has none, or the frame too few ground returns; see [`crate::points::intensity`]).
+    pub levelling: Option<Levelling>,
 }
 
 /// Reusable pillarizers, one per concurrent caller, each with its own output buffers, so
@@ -122,7 +125,7 @@ impl Engine {
         let t0 = Instant::now();
         let max_points = self.meta.sweeps.max_points as usize;
         let (kept, budget) = fit_to_budget(points_in_ego, &self.meta.grid, max_points);
-        let kept = for_model(kept, &self.meta.intensity);
+        let (kept, levelling) = for_model_levelled(kept, &self.meta.intensity);
         let (run, stats, num_pillars, t1) =
             self.pillarizers.with_pillars(&kept, &self.meta.grid, self.meta.precision, |pillars| {
                 let t1 = Instant::now();
@@ -146,6 +149,7 @@ impl Engine {
                 points_trimmed: budget.trimmed,
                 pillarization: stats,
                 pillars: num_pillars,
+                levelling,
             },
         };
         Ok((map, timings))

@@ -117,38 +117,50 @@ pub fn ground_median(points_in_ego: &[Point]) -> Option<f32> {
     Some(*median)
 }
 
-/// The most a ground level changes a frame's intensities, up or down ([`feature_factor`]):
+/// The most a ground level changes a frame's intensities, up or down ([`Levelling::gain`]):
 /// sensors differ in gain by a factor of two or three; a ground far darker than that (a 16-bit
 /// channel whose road reads 3 of 65,535, say) would otherwise be multiplied into features an
 /// FP16 model cannot hold.
 pub const MAX_LEVEL_GAIN: f32 = 8.0;
 
-/// The factor from the points' intensity (0..1) to the model's `intensity` feature for this
-/// frame: `feature_scale`, times `ground_level / ground_median` (kept within 1 / [`MAX_LEVEL_GAIN`]
-/// ..= [`MAX_LEVEL_GAIN`]) when the model has a ground level and the frame a positive
-/// [`ground_median`] (see the [module docs](self)).
-pub fn feature_factor(points_in_ego: &[Point], spec: &IntensitySpec) -> f32 {
-    match spec.ground_level.and_then(|level| Some((level, ground_median(points_in_ego)?))) {
-        Some((level, median)) if median > 0.0 => {
-            spec.feature_scale * (level / median).clamp(1.0 / MAX_LEVEL_GAIN, MAX_LEVEL_GAIN)
-        }
-        _ => spec.feature_scale,
-    }
+/// How one frame was brought to a model's ground level ([`for_model_levelled`]).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Levelling {
+    /// The frame's ground level as read ([`ground_median`], reflectivity 0..1).
+    pub ground_median: f32,
+    /// What the frame's intensities were multiplied by before the feature scale:
+    /// `ground_level / ground_median`, kept within 1 / [`MAX_LEVEL_GAIN`] ..= [`MAX_LEVEL_GAIN`].
+    pub gain: f32,
 }
 
-/// The points with their intensity as the model's `intensity` feature
-/// ([`feature_factor`]): what training pillarizes and what the engine pillarizes, so both give
-/// a model the same features. Borrowed when the factor is 1.
-pub fn for_model<'a>(points_in_ego: Cow<'a, [Point]>, spec: &IntensitySpec) -> Cow<'a, [Point]> {
-    let factor = feature_factor(&points_in_ego, spec);
+/// The points with their intensity as the model's `intensity` feature, and how the frame was
+/// levelled: `feature_scale` times, when the model has a ground level and the frame a positive
+/// [`ground_median`], the [`Levelling::gain`] (see the [module docs](self)); `None` when the
+/// frame was not levelled. What training pillarizes and what the engine pillarizes, so both
+/// give a model the same features. Borrowed when the factor is 1.
+pub fn for_model_levelled<'a>(
+    points_in_ego: Cow<'a, [Point]>,
+    spec: &IntensitySpec,
+) -> (Cow<'a, [Point]>, Option<Levelling>) {
+    let levelling = spec.ground_level.and_then(|level| {
+        let median = ground_median(&points_in_ego).filter(|&m| m > 0.0)?;
+        let gain = (level / median).clamp(1.0 / MAX_LEVEL_GAIN, MAX_LEVEL_GAIN);
+        Some(Levelling { ground_median: median, gain })
+    });
+    let factor = spec.feature_scale * levelling.map_or(1.0, |l| l.gain);
     if factor == 1.0 {
-        return points_in_ego;
+        return (points_in_ego, levelling);
     }
     let mut owned = points_in_ego.into_owned();
     for p in &mut owned {
         p.intensity *= factor;
     }
-    Cow::Owned(owned)
+    (Cow::Owned(owned), levelling)
+}
+
+/// [`for_model_levelled`]'s points alone.
+pub fn for_model<'a>(points_in_ego: Cow<'a, [Point]>, spec: &IntensitySpec) -> Cow<'a, [Point]> {
+    for_model_levelled(points_in_ego, spec).0
 }
 
 /// Divides every point's intensity by `full_scale` (nothing to do for 1).
