@@ -112,6 +112,7 @@ fn stage_data(args: &DemoArgs, out: &Path, rows: &mut Vec<Row>) -> Result<Stamp>
     };
     let inputs = serde_json::json!({
         "generator": env!("CARGO_PKG_VERSION"),
+        "world_revision": lidar2map_export::data::synth::config::WORLD_REVISION,
         "scenes": config.scenes,
         "seed": config.seed,
         "cameras": config.cameras,
@@ -125,6 +126,7 @@ fn stage_data(args: &DemoArgs, out: &Path, rows: &mut Vec<Row>) -> Result<Stamp>
         "sensor_randomisation": config.sensor_randomisation,
         "sensors": format!("{:?}", config.sensors),
         "paint_mix": format!("{:?}", config.paint_mix),
+        "road_crowns": config.road_crowns,
     });
     if let Some(stamp) = stage.fresh(&inputs) {
         rows.push(Row {

@@ -67,6 +67,10 @@ pub struct Args {
     /// e.g. `new` for bright paint everywhere.
     #[arg(long, default_value = "new=0.35,worn=0.3,faded=0.25,wet=0.1", value_parser = PaintMix::parse)]
     paint_states: PaintMix,
+    /// Road crowns: `on` (each carriageway falls from its middle to its curbs by a cross slope
+    /// of 1-3 %, as real roads do) or `off` (flat roads at height 0).
+    #[arg(long, default_value = "on", value_parser = parse_on_off, action = clap::ArgAction::Set)]
+    road_crowns: bool,
     /// Hide the progress bar.
     #[arg(long)]
     quiet: bool,
@@ -105,6 +109,7 @@ pub fn run(args: Args) -> Result<()> {
         sensor_randomisation: args.sensor_randomisation,
         sensors: args.sensors.clone(),
         paint_mix: args.paint_states,
+        road_crowns: args.road_crowns,
         ..GenerateConfig::default()
     };
     let report = generate(&cfg)?;

@@ -98,7 +98,9 @@ for scene in nusc.scene:
     pc = LidarPointCloud.from_file(path)
     p = pc.points
     r = np.hypot(p[0], p[1])
-    ground = float(np.median(p[2][(r > 3.0) & (r < 10.0) & (p[2] < -1.2)]))
+    # The ego's own lane ahead and behind (x is lateral in LIDAR_TOP's frame): level with the ego
+    # origin on a crowned road too, where the gutters and sidewalks beside it are not.
+    ground = float(np.median(p[2][(r > 3.0) & (r < 10.0) & (np.abs(p[0]) < 1.0) & (p[2] < -1.2)]))
     rings = int(np.fromfile(path, dtype=np.float32).reshape(-1, 5)[:, 4].max()) + 1
     multi, times = LidarPointCloud.from_file_multisweep(nusc, sample, "LIDAR_TOP", "LIDAR_TOP", nsweeps=3)
     lag = float(times.max())
@@ -375,4 +377,65 @@ fn a_held_out_town_is_never_in_the_training_split() {
         .unwrap_err()
         .to_string();
     assert!(e.contains("held-out town") && e.contains("1 towns"), "{e}");
+}
+
+/// The ground returns of each keyframe in its ego frame (`|x| < 8 m`, `|y| < 12 m`, below 0.25 m)
+/// and the ego pose's height.
+fn ground_near_ego(root: &Path) -> Vec<(f64, Vec<[f64; 3]>)> {
+    let ds = NuScenesDataset::open(root, "v1.0-synth").unwrap();
+    let opts = SampleOptions { map_grid: None, ..SampleOptions::default() };
+    ds.all_frames()
+        .unwrap()
+        .iter()
+        .map(|f| {
+            let s = TrainingSample::load(f, None, &opts).unwrap();
+            let w = &s.sweeps[0];
+            let pts = w
+                .points_in_sensor
+                .points
+                .iter()
+                .map(|p| w.ego_from_sensor.transform_point([p.x_m as f64, p.y_m as f64, p.z_m as f64]))
+                .filter(|q| q[0].abs() < 8.0 && q[1].abs() < 12.0 && q[2] < 0.25)
+                .collect();
+            (w.world_from_ego.translation_m()[2], pts)
+        })
+        .collect()
+}
+
+#[test]
+fn crowned_roads_lift_the_ego_and_fall_to_the_gutters_and_off_is_flat() {
+    let (a, b) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+    let cfg = |p: &Path| GenerateConfig { sensor_randomisation: false, ..tiny(p, 3, 0) };
+    generate(&cfg(a.path())).unwrap();
+    generate(&GenerateConfig { road_crowns: false, ..cfg(b.path()) }).unwrap();
+    let pct = |v: &mut Vec<f64>, q: f64| {
+        v.sort_by(f64::total_cmp);
+        v[((v.len() - 1) as f64 * q) as usize]
+    };
+    let mut lifted = 0;
+    for (crowned, root) in [(true, a.path()), (false, b.path())] {
+        for (ego_z, pts) in ground_near_ego(root) {
+            // The ego's origin is on the road: the returns under its own lane are at z = 0.
+            let mut lane: Vec<f64> =
+                pts.iter().filter(|q| q[0].abs() < 5.0 && q[1].abs() < 0.8).map(|q| q[2]).collect();
+            let lane_z = pct(&mut lane, 0.5);
+            assert!(lane_z.abs() < 0.02, "crowned {crowned}: the ego lane's ground at {lane_z} m");
+            let mut all: Vec<f64> = pts.iter().map(|q| q[2]).collect();
+            let low = pct(&mut all, 0.01);
+            if crowned {
+                // 1-3 % over a half width of 3.5-10 m (flat in intersections): the ego stands
+                // up to 30 cm above the gutters, which (with the lawn beside them) lie that far
+                // below its frame.
+                assert!((0.0..0.31).contains(&ego_z), "ego {ego_z} m above the gutters");
+                if ego_z > 0.02 {
+                    lifted += 1;
+                    assert!(low < -0.03 - 0.5 * ego_z, "lowest ground {low} m, ego at {ego_z} m");
+                }
+            } else {
+                assert_eq!(ego_z, 0.0);
+                assert!(low > -0.045, "flat: nothing below the lawn (-0.03 m), found {low} m");
+            }
+        }
+    }
+    assert!(lifted > 0, "no keyframe on a crowned stretch");
 }

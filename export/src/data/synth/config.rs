@@ -7,6 +7,11 @@ use super::material::PaintMix;
 use super::road_graph::DriveSide;
 use lidar2map::{Error, Result};
 
+/// The revision of the world the generator builds, raised whenever the same options start to
+/// give a different world (so that cached datasets, e.g. the demo's, are made again): 2 =
+/// crowned roads.
+pub const WORLD_REVISION: u32 = 2;
+
 /// The nuScenes map names a generated town can be written under (the devkit's `NuScenesMap`
 /// accepts only these), with the side traffic drives on there.
 pub const LOCATIONS: [(&str, DriveSide); 4] = [
@@ -63,6 +68,10 @@ pub struct GenerateConfig {
     /// (default 0.35 / 0.30 / 0.25 / 0.10; [`PaintMix::ALL_NEW`]: every marking bright, as before
     /// paint states). See [`super::material`].
     pub paint_mix: PaintMix,
+    /// Crowned carriageways (default on): each road edge falls from its middle to its curbs by a
+    /// cross slope of 1-3 %, drawn from the seed (see [`super::crown`]). Off: flat roads at
+    /// height 0, as before crowns.
+    pub road_crowns: bool,
 }
 
 impl Default for GenerateConfig {
@@ -86,6 +95,7 @@ impl Default for GenerateConfig {
             sensor_randomisation: true,
             sensors: SensorModel::ALL.to_vec(),
             paint_mix: PaintMix::default(),
+            road_crowns: true,
         }
     }
 }

@@ -4,6 +4,8 @@
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 
 use super::actors::{ActorKind, ActorShape};
+use super::crown::RoadSurface;
+use super::geom2::V2;
 use super::traffic::ActorState;
 use lidar2map::pose::Pose;
 
@@ -53,6 +55,15 @@ pub fn world_from_ego(state: &ActorState) -> Pose {
     let x = state.pos.x - c * CENTER_AHEAD_OF_ORIGIN_M;
     let y = state.pos.y - s * CENTER_AHEAD_OF_ORIGIN_M;
     Pose::from_xy_yaw(x, y, state.yaw_rad)
+}
+
+/// [`world_from_ego`] on the road: the origin at the height of the road surface below it (a
+/// crowned carriageway lifts the ego; the body stays level).
+pub fn world_from_ego_on(state: &ActorState, surface: &RoadSurface) -> Pose {
+    let flat = world_from_ego(state);
+    let t = flat.translation_m();
+    let z_m = surface.height_m(V2::new(t[0], t[1]));
+    Pose(Isometry3::from_parts(Translation3::new(t[0], t[1], z_m), flat.0.rotation))
 }
 
 /// The sweep schedule of a scene.

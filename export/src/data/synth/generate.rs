@@ -18,6 +18,7 @@ use super::actors::{park_vehicles, ActorShape, ParkedVehicle};
 use super::annotations::{annotate, vocab, SceneObject, Source, Vocab};
 use super::camera::{encode_jpeg, nuscenes_cameras, render, CameraSpec, Lighting};
 use super::config::{GenerateConfig, GenerateReport, LOCATIONS};
+use super::crown::RoadSurface;
 use super::ego::{self, Timeline};
 use super::layout::Layout;
 use super::lidar::{simulate_sweep, to_pcd_bin, LidarSpec, Sweep};
@@ -50,6 +51,8 @@ const BASE_TIME_US: i64 = 1_777_593_600_000_000;
 /// A built town.
 struct TownData {
     town: Town,
+    /// Its carriageways' heights (crowns).
+    surface: RoadSurface,
     statics: TaggedMesh,
     parked: Vec<ParkedVehicle>,
     map_index: usize,
@@ -73,7 +76,12 @@ fn build_town(cfg: &GenerateConfig, t: usize, tables: &mut Tables, rng: &mut Syn
     let parked = park_vehicles(&town, &mut trng);
     let mut prng = SynthRng::new(cfg.seed, Stream::Paint(t as u64));
     let markings = super::world::draw_markings(&layout, &cfg.paint_mix, &mut prng);
-    let statics = super::world::build_static_world_with(&layout, &markings, &scenery)?;
+    let surface = if cfg.road_crowns {
+        RoadSurface::crowned(&layout, &mut SynthRng::new(cfg.seed, Stream::Crown(t as u64)))?
+    } else {
+        RoadSurface::flat(&layout)?
+    };
+    let statics = super::world::build_static_world_with(&layout, &markings, &surface, &scenery)?;
     let mut mrng = SynthRng::new(cfg.seed, Stream::MapTokens(t as u64));
     let map = build_map(&town, &layout, &mut mrng);
     let maps = cfg.out_dir.join("maps");
@@ -82,7 +90,7 @@ fn build_town(cfg: &GenerateConfig, t: usize, tables: &mut Tables, rng: &mut Syn
     let filename = format!("maps/{token}.png");
     semantic_prior(&layout, town.canvas_m).write_png(&cfg.out_dir.join(&filename))?;
     tables.map.push(MapRec { token, log_tokens: Vec::new(), category: "semantic_prior".into(), filename });
-    Ok(TownData { town, statics, parked, map_index: tables.map.len() - 1 })
+    Ok(TownData { town, surface, statics, parked, map_index: tables.map.len() - 1 })
 }
 
 /// Generates the dataset described by `cfg`.
@@ -290,9 +298,10 @@ fn scene(
     let pose_of = |o: &SceneObject, k: usize| -> (ActorState, f64) {
         match o.source {
             Source::Parked(i) => {
-                (ActorState { pos: td.parked[i].pos, yaw_rad: td.parked[i].yaw_rad, speed_mps: 0.0 }, 0.0)
+                let p = &td.parked[i];
+                (ActorState { pos: p.pos, yaw_rad: p.yaw_rad, speed_mps: 0.0 }, td.surface.height_m(p.pos))
             }
-            Source::Driver(i) => (states[k][i], 0.0),
+            Source::Driver(i) => (states[k][i], td.surface.height_m(states[k][i].pos)),
             Source::Walker(i) => walkers[i].state(town, k as f64 / ego::SWEEP_HZ),
         }
     };
@@ -355,7 +364,7 @@ fn scene(
         }
         let ts = start_us + (timeline.time_s(k) * 1e6).round() as i64;
         let ego_state = states[k][0];
-        let world_from_ego = ego::world_from_ego(&ego_state);
+        let world_from_ego = ego::world_from_ego_on(&ego_state, &td.surface);
         let world_from_lidar = world_from_ego.then(&lidar_mount);
         let mut mb = MeshBuilder::new();
         let mut obj_states = Vec::with_capacity(objects.len());

@@ -2,7 +2,7 @@
 //!
 //! A procedural town ([`road_graph`]: straight and curved roads, 3- and 4-way intersections,
 //! 1-3 lanes per direction) is laid out once ([`layout`]: carriageways, curbs, sidewalks, lane
-//! and road dividers, zebra crossings, stop lines) and turned into both a 3D world ([`world`],
+//! and road dividers, zebra crossings, stop lines; [`crown`]: each carriageway's cross slope) and turned into both a 3D world ([`world`],
 //! [`scenery`], [`actors`]) and an HD map ([`map_expansion`], [`map_png`]). An ego vehicle and
 //! traffic drive lane routes ([`route`], [`traffic`], [`ego`]); a spinning LIDAR_TOP
 //! ([`lidar`]: per scene a 32-, 64- or 128-beam model, mounting height, rate and intensity
@@ -18,6 +18,7 @@ pub mod actors;
 pub mod annotations;
 pub mod camera;
 pub mod config;
+pub mod crown;
 pub mod ego;
 pub mod generate;
 pub mod geom2;

@@ -21,6 +21,8 @@ pub enum Stream {
     Sensor(u64),
     /// The paint states of the markings of town `n`.
     Paint(u64),
+    /// The road crowns of town `n`.
+    Crown(u64),
 }
 
 impl Stream {
@@ -33,6 +35,7 @@ impl Stream {
             Stream::DatasetTokens => 5 << 32,
             Stream::Sensor(n) => (6 << 32) | n,
             Stream::Paint(n) => (7 << 32) | n,
+            Stream::Crown(n) => (8 << 32) | n,
         }
     }
 }

@@ -1,8 +1,9 @@
-//! One instant of a generated town, for benchmarks and tests: the static world, the parked
-//! vehicles as actors, and the ego on a lane with its sensors.
+//! One instant of a generated town, for benchmarks and tests: the static world (crowned roads),
+//! the parked vehicles as actors, and the ego on a lane with its sensors.
 
 use super::actors::park_vehicles;
 use super::config::LOCATIONS;
+use super::crown::RoadSurface;
 use super::ego;
 use super::layout::Layout;
 use super::mesh::{MeshBuilder, TaggedMesh};
@@ -37,16 +38,19 @@ impl Snapshot {
         let layout = Layout::of(&town);
         let scenery = Scenery::generate(&town, &mut rng);
         let parked = park_vehicles(&town, &mut rng);
-        let statics = super::world::build_static_world(&layout, &scenery)?;
+        let surface =
+            RoadSurface::crowned(&layout, &mut SynthRng::new(seed, Stream::Crown(location as u64)))?;
+        let statics = super::world::build_static_world(&layout, &surface, &scenery)?;
         let e = &town.edges[0];
         let u = e.length_m() * 0.5;
         let pos = lane_point(&town, 0, Dir::Forward, e.lane_offset_m(Dir::Forward, 0, town.drive), u);
         let yaw = lane_heading(&town, 0, Dir::Forward, u).angle();
-        let world_from_ego = ego::world_from_ego(&ActorState { pos, yaw_rad: yaw, speed_mps: 0.0 });
+        let world_from_ego =
+            ego::world_from_ego_on(&ActorState { pos, yaw_rad: yaw, speed_mps: 0.0 }, &surface);
         let mut mb = MeshBuilder::new();
         for (i, p) in parked.iter().enumerate() {
             if p.pos.dist(pos) < 95.0 {
-                p.shape.mesh(&mut mb, p.pos, 0.0, p.yaw_rad, i as u32);
+                p.shape.mesh(&mut mb, p.pos, surface.height_m(p.pos), p.yaw_rad, i as u32);
             }
         }
         Ok(Snapshot { town, statics, movers: mb.build()?, world_from_ego })
