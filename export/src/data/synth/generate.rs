@@ -55,6 +55,8 @@ struct TownData {
     surface: RoadSurface,
     statics: TaggedMesh,
     parked: Vec<ParkedVehicle>,
+    /// The road height under each parked vehicle, metres.
+    parked_z_m: Vec<f64>,
     map_index: usize,
 }
 
@@ -90,7 +92,8 @@ fn build_town(cfg: &GenerateConfig, t: usize, tables: &mut Tables, rng: &mut Syn
     let filename = format!("maps/{token}.png");
     semantic_prior(&layout, town.canvas_m).write_png(&cfg.out_dir.join(&filename))?;
     tables.map.push(MapRec { token, log_tokens: Vec::new(), category: "semantic_prior".into(), filename });
-    Ok(TownData { town, surface, statics, parked, map_index: tables.map.len() - 1 })
+    let parked_z_m = parked.iter().map(|p| surface.height_m(p.pos)).collect();
+    Ok(TownData { town, surface, statics, parked, parked_z_m, map_index: tables.map.len() - 1 })
 }
 
 /// Generates the dataset described by `cfg`.
@@ -299,7 +302,7 @@ fn scene(
         match o.source {
             Source::Parked(i) => {
                 let p = &td.parked[i];
-                (ActorState { pos: p.pos, yaw_rad: p.yaw_rad, speed_mps: 0.0 }, td.surface.height_m(p.pos))
+                (ActorState { pos: p.pos, yaw_rad: p.yaw_rad, speed_mps: 0.0 }, td.parked_z_m[i])
             }
             Source::Driver(i) => (states[k][i], td.surface.height_m(states[k][i].pos)),
             Source::Walker(i) => walkers[i].state(town, k as f64 / ego::SWEEP_HZ),
