@@ -84,6 +84,15 @@ pub struct TrainArgs {
     /// bf16; weights, batch norms, losses and the optimiser stay f32 (mixed precision).
     #[arg(long)]
     pub precision: Option<String>,
+    /// Sweeps per frame, the keyframe's and earlier ones (overrides the configuration's
+    /// `sweeps.sweeps`; written into the exported model's metadata, so the SDK accumulates as
+    /// many).
+    #[arg(long, value_name = "N")]
+    pub sweeps: Option<u32>,
+    /// Training keyframes carry 1 to N of their sweeps, drawn per keyframe; validation keeps
+    /// all N (sets the configuration's `mixed_sweep_counts`).
+    #[arg(long)]
+    pub mixed_sweeps: bool,
 }
 
 /// The configuration the arguments name, with their overrides applied.
@@ -119,6 +128,12 @@ pub fn resolve_config(args: &TrainArgs) -> Result<TrainConfig> {
     }
     if let Some(p) = &args.precision {
         config.precision = Precision::parse(p)?;
+    }
+    if let Some(n) = args.sweeps {
+        config.sweeps.sweeps = n;
+    }
+    if args.mixed_sweeps {
+        config.mixed_sweep_counts = true;
     }
     if let Some(run) = &args.teacher_from {
         config.frozen_teacher = Some(frozen_teacher_path(run)?);

@@ -100,3 +100,21 @@ fn teacher_from_names_what_it_cannot_use() {
     let e = fails(&["--distillation", "all", "--teacher-from", not_a_run]);
     assert!(e.contains("av2-7fab2350") && e.contains("no checkpoint"), "{e}");
 }
+
+#[test]
+fn sweeps_and_mixed_sweeps_reach_the_saved_configuration() {
+    let e = fails(&["--sweeps", "0"]);
+    assert!(e.contains("sweeps.sweeps") && e.contains(">= 1"), "{e}");
+    let dir = tempfile::tempdir().unwrap();
+    let av2 = shared_dir().join("data/av2-7fab2350");
+    let run = dir.path().join("run");
+    let args = ["train", "--data", av2.to_str().unwrap(), "--out", run.to_str().unwrap()];
+    let flags = ["--preset", "cpu_demo", "--cameras", "0", "--steps", "1", "--val-every", "1"];
+    let out = lidar2map(&[&args[..], &flags[..], &["--sweeps", "2", "--mixed-sweeps"]].concat(), &[]);
+    let (stdout, stderr) = text(&out);
+    assert!(out.status.success(), "{stdout}\n{stderr}");
+    let saved: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(run.join("train.config.json")).unwrap()).unwrap();
+    assert_eq!(saved["sweeps"]["sweeps"], 2, "{saved}");
+    assert_eq!(saved["mixed_sweep_counts"], true, "{saved}");
+}

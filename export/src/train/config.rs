@@ -136,6 +136,15 @@ pub struct TrainConfig {
     /// LiDAR sweep accumulation (reference: 3 sweeps, 2.2 m, 81,920 points).
     #[config(default = "SweepSpec::REFERENCE")]
     pub sweeps: SweepSpec,
+    /// Training keyframes carry 1 to `sweeps.sweeps` sweeps instead of all of them: each
+    /// keyframe's count is drawn once from its token ([`crate::train::dataset::sweeps_for`]),
+    /// so a third of them (at 3 sweeps) hold the keyframe's sweep alone. Validation keeps every
+    /// sweep. A model serves the sweeps it is given, and the start of a log, a single file to
+    /// `infer` or a log of a few sweeps (the Argoverse 2 sample: 2 sweeps 6.5 cm apart) give it
+    /// one; a student trained on 3 sweeps only reads such a frame's sparser ground as less of
+    /// everything. (Absent from the configurations written before it: read as `false`.)
+    #[config(default = false)]
+    pub mixed_sweep_counts: bool,
     /// The distillation weights rise linearly from 0 to their values over this fraction of the
     /// budget (0: full weight from the first step, as in the paper). With a short budget the
     /// teacher is as untrained as the student at first, and distilling from it drags the student
@@ -390,6 +399,9 @@ impl TrainConfig {
         if self.batch_size == 0 {
             return bad("batch_size", ">= 1", "0".into());
         }
+        if self.sweeps.sweeps == 0 {
+            return bad("sweeps.sweeps", ">= 1 (the keyframe's sweep at least)", "0".into());
+        }
         if self.frozen_teacher.is_some() && !self.distillation.distils() {
             return bad(
                 "distillation",
@@ -420,6 +432,8 @@ impl TrainConfig {
         // A configuration written before `precision` existed trained in f32.
         if let Some(fields) = json.as_object_mut() {
             fields.entry("precision").or_insert_with(|| Precision::F32.name().into());
+            // ... and one written before `mixed_sweep_counts` gave every frame all its sweeps.
+            fields.entry("mixed_sweep_counts").or_insert(false.into());
         }
         let config: TrainConfig = serde_json::from_value(json).map_err(bad)?;
         config.validate()?;
@@ -493,6 +507,20 @@ mod tests {
             .unwrap();
         let e = TrainConfig::load_checked(&path).unwrap_err().to_string();
         assert!(e.contains("train.config.json") && e.contains("fp8"), "{e}");
+    }
+
+    #[test]
+    fn a_configuration_from_before_mixed_sweep_counts_gives_every_frame_all_its_sweeps() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("train.config.json");
+        let mut config = TrainConfig::cpu_demo();
+        config.mixed_sweep_counts = true;
+        let mut json = serde_json::to_value(&config).unwrap();
+        json.as_object_mut().unwrap().remove("mixed_sweep_counts").unwrap();
+        std::fs::write(&path, json.to_string()).unwrap();
+        assert!(!TrainConfig::load_checked(&path).unwrap().mixed_sweep_counts);
+        config.save_checked(&path).unwrap();
+        assert!(TrainConfig::load_checked(&path).unwrap().mixed_sweep_counts);
     }
 
     #[test]

@@ -237,6 +237,7 @@ pub fn cache_key(config: &TrainConfig, version: &str) -> String {
         "intensity": lidar2map::points::intensity::INTENSITY_CONVENTION,
         "intensity_feature_scale": config.student.intensity_feature_scale,
         "intensity_ground_level": config.student.intensity_ground_level,
+        "mixed_sweep_counts": config.mixed_sweep_counts,
     });
     format!("{:016x}", fnv1a(parts.to_string().as_bytes()))
 }
@@ -363,7 +364,10 @@ pub fn prepare_dataset(dataset: &mut Dataset, config: &TrainConfig, cache_dir: &
     let mut jobs: Vec<(bool, FrameRecord)> = Vec::new();
     for (is_val, names) in [(false, &split.train), (true, &split.val)] {
         for scene in names.iter() {
-            for frame in dataset.scene_frames(scene)? {
+            for mut frame in dataset.scene_frames(scene)? {
+                if config.mixed_sweep_counts && !is_val {
+                    frame.sweeps.truncate(sweeps_for(&frame.token, config.sweeps.sweeps as usize));
+                }
                 jobs.push((is_val, frame));
             }
         }
@@ -414,6 +418,14 @@ pub fn prepare_dataset(dataset: &mut Dataset, config: &TrainConfig, cache_dir: &
         }
     }
     Ok(set)
+}
+
+/// The number of sweeps a training keyframe carries under
+/// [`TrainConfig::mixed_sweep_counts`]: 1 to `sweeps`, drawn evenly from the keyframe's token
+/// (the same for every seed, so the prepared-sample cache serves them all).
+pub fn sweeps_for(token: &str, sweeps: usize) -> usize {
+    let sweeps = sweeps.max(1);
+    1 + (fnv1a(token.as_bytes()) % sweeps as u64) as usize
 }
 
 /// File in a run folder naming the dataset the run was trained on ([`DatasetRecord`]).
