@@ -139,10 +139,10 @@ pub struct TrainConfig {
     /// Training keyframes carry 1 to `sweeps.sweeps` sweeps instead of all of them: each
     /// keyframe's count is drawn once from its token ([`crate::train::dataset::sweeps_for`]),
     /// so a third of them (at 3 sweeps) hold the keyframe's sweep alone. Validation keeps every
-    /// sweep. A model serves the sweeps it is given, and the start of a log, a single file to
-    /// `infer` or a log of a few sweeps (the Argoverse 2 sample: 2 sweeps 6.5 cm apart) give it
-    /// one; a student trained on 3 sweeps only reads such a frame's sparser ground as less of
-    /// everything. (Absent from the configurations written before it: read as `false`.)
+    /// sweep. For models that also serve frames of one sweep (the start of a log, a single file
+    /// to `infer`); on five demo seeds it helped the one-sweep nuScenes sample and not the
+    /// Argoverse 2 sweep (README, "Sweeps"), so no preset sets it. (Absent from the
+    /// configurations written before it: read as `false`.)
     #[config(default = false)]
     pub mixed_sweep_counts: bool,
     /// The distillation weights rise linearly from 0 to their values over this fraction of the
